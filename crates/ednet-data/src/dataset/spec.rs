@@ -1,0 +1,225 @@
+//! A dataset as a configuration file names it, and the split names shared by all datasets.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{
+    KittiGroundTruth, KittiSplit, KittiYear, Pass, SceneFlowSplit, index_file_list, index_kitti,
+    index_sceneflow, read_exclusion_list,
+};
+use crate::error::{DataError, Result};
+use crate::sample::StereoSample;
+
+/// A split, as training and evaluation ask for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    /// Training pairs (Scene Flow train; KITTI training ids outside the validation split).
+    Train,
+    /// Every pair with ground truth (Scene Flow train; all KITTI training images).
+    TrainAll,
+    /// Validation (Scene Flow: FlyingThings3D TEST; KITTI: ids divisible by 5).
+    Val,
+    /// Test (Scene Flow: FlyingThings3D TEST; KITTI: the test images, without ground truth).
+    Test,
+}
+
+impl std::str::FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "train" => Ok(Split::Train),
+            "train_all" => Ok(Split::TrainAll),
+            "val" => Ok(Split::Val),
+            "test" => Ok(Split::Test),
+            _ => Err(format!(
+                "unknown split {s:?}: expected train, train_all, val or test"
+            )),
+        }
+    }
+}
+
+/// A dataset and where it lives (the `[dataset]` table of a config file).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DatasetSpec {
+    /// Scene Flow; `root` holds `FlyingThings3D`, `Monkaa`, `Driving`.
+    Sceneflow {
+        /// Dataset root.
+        root: PathBuf,
+        /// Rendering pass (default `final`).
+        #[serde(default)]
+        pass: Pass,
+        /// Optional exclusion list of left images (see [`read_exclusion_list`]).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        exclude: Option<PathBuf>,
+    },
+    /// KITTI 2012; `root` holds `training` and `testing`.
+    Kitti2012 {
+        /// Dataset root.
+        root: PathBuf,
+        /// `occ` (default) or `noc` ground truth.
+        #[serde(default)]
+        ground_truth: KittiGroundTruth,
+    },
+    /// KITTI 2015; `root` holds `training` and `testing`.
+    Kitti2015 {
+        /// Dataset root.
+        root: PathBuf,
+        /// `occ` (default) or `noc` ground truth.
+        #[serde(default)]
+        ground_truth: KittiGroundTruth,
+    },
+    /// KITTI 2012 + 2015 together ("mixed": 394 training pairs).
+    KittiMixed {
+        /// KITTI 2012 root.
+        root_2012: PathBuf,
+        /// KITTI 2015 root.
+        root_2015: PathBuf,
+        /// `occ` (default) or `noc` ground truth.
+        #[serde(default)]
+        ground_truth: KittiGroundTruth,
+    },
+    /// File lists, one per split, relative to `root`.
+    List {
+        /// Root that the listed paths are relative to.
+        root: PathBuf,
+        /// List for `train` and `train_all`.
+        #[serde(default)]
+        train: Option<PathBuf>,
+        /// List for `val`.
+        #[serde(default)]
+        val: Option<PathBuf>,
+        /// List for `test`.
+        #[serde(default)]
+        test: Option<PathBuf>,
+    },
+}
+
+impl DatasetSpec {
+    /// The same spec with relative paths resolved against `base` (the config file's folder).
+    pub fn resolved_against(&self, base: &Path) -> DatasetSpec {
+        let fix = |p: &PathBuf| {
+            if p.is_absolute() {
+                p.clone()
+            } else {
+                base.join(p)
+            }
+        };
+        let fix_opt = |p: &Option<PathBuf>| p.as_ref().map(fix);
+        match self {
+            DatasetSpec::Sceneflow {
+                root,
+                pass,
+                exclude,
+            } => DatasetSpec::Sceneflow {
+                root: fix(root),
+                pass: *pass,
+                exclude: fix_opt(exclude),
+            },
+            DatasetSpec::Kitti2012 { root, ground_truth } => DatasetSpec::Kitti2012 {
+                root: fix(root),
+                ground_truth: *ground_truth,
+            },
+            DatasetSpec::Kitti2015 { root, ground_truth } => DatasetSpec::Kitti2015 {
+                root: fix(root),
+                ground_truth: *ground_truth,
+            },
+            DatasetSpec::KittiMixed {
+                root_2012,
+                root_2015,
+                ground_truth,
+            } => DatasetSpec::KittiMixed {
+                root_2012: fix(root_2012),
+                root_2015: fix(root_2015),
+                ground_truth: *ground_truth,
+            },
+            DatasetSpec::List {
+                root,
+                train,
+                val,
+                test,
+            } => DatasetSpec::List {
+                root: fix(root),
+                train: fix_opt(train),
+                val: fix_opt(val),
+                test: fix_opt(test),
+            },
+        }
+    }
+
+    /// Indexes one split of this dataset.
+    pub fn index(&self, split: Split) -> Result<Vec<StereoSample>> {
+        let kitti_split = match split {
+            Split::Train => KittiSplit::Train,
+            Split::TrainAll => KittiSplit::TrainAll,
+            Split::Val => KittiSplit::Val,
+            Split::Test => KittiSplit::Test,
+        };
+        match self {
+            DatasetSpec::Sceneflow {
+                root,
+                pass,
+                exclude,
+            } => {
+                let exclude = match exclude {
+                    Some(path) => read_exclusion_list(path)?,
+                    None => Vec::new(),
+                };
+                let sf_split = match split {
+                    Split::Train | Split::TrainAll => SceneFlowSplit::Train,
+                    Split::Val | Split::Test => SceneFlowSplit::Test,
+                };
+                index_sceneflow(root, *pass, sf_split, &exclude)
+            }
+            DatasetSpec::Kitti2012 { root, ground_truth } => {
+                index_kitti(root, KittiYear::K2012, kitti_split, *ground_truth)
+            }
+            DatasetSpec::Kitti2015 { root, ground_truth } => {
+                index_kitti(root, KittiYear::K2015, kitti_split, *ground_truth)
+            }
+            DatasetSpec::KittiMixed {
+                root_2012,
+                root_2015,
+                ground_truth,
+            } => {
+                let mut samples =
+                    index_kitti(root_2012, KittiYear::K2012, kitti_split, *ground_truth)?;
+                for s in &mut samples {
+                    s.name = format!("kitti2012/{}", s.name);
+                }
+                let mut more =
+                    index_kitti(root_2015, KittiYear::K2015, kitti_split, *ground_truth)?;
+                for s in &mut more {
+                    s.name = format!("kitti2015/{}", s.name);
+                }
+                samples.append(&mut more);
+                Ok(samples)
+            }
+            DatasetSpec::List {
+                root,
+                train,
+                val,
+                test,
+            } => {
+                let list = match split {
+                    Split::Train | Split::TrainAll => train,
+                    Split::Val => val,
+                    Split::Test => test,
+                };
+                let list = list.as_ref().ok_or_else(|| {
+                    DataError::Invalid(format!(
+                        "dataset kind \"list\" has no list file for split {split:?} (set dataset.{})",
+                        match split {
+                            Split::Train | Split::TrainAll => "train",
+                            Split::Val => "val",
+                            Split::Test => "test",
+                        }
+                    ))
+                })?;
+                index_file_list(root, list)
+            }
+        }
+    }
+}

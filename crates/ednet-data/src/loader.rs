@@ -1,0 +1,418 @@
+//! A parallel batch loader: decodes, crops and normalises samples on worker threads ahead
+//! of the consumer, and yields batches in a fixed order.
+//!
+//! Determinism: the order of an epoch is a function of `(seed, epoch)` alone, and the
+//! random crop of a sample a function of `(seed, epoch, sample index)` alone, so the
+//! batches are bit-identical whatever the number of workers (including none).
+//! Back-pressure: workers never run more than `prefetch` batches ahead of the consumer.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+
+use rand::seq::SliceRandom;
+
+use crate::disparity::{DisparityMap, read_disparity};
+use crate::error::{DataError, Result};
+use crate::image_io::{RgbImage, read_rgb};
+use crate::sample::StereoSample;
+use crate::seed::rng_for;
+use crate::transforms::{CropWindow, crop_disparity, crop_rgb, normalize_imagenet};
+
+/// How batches are formed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoaderConfig {
+    /// Samples per batch.
+    pub batch_size: usize,
+    /// Random crop `(height, width)`, the same window on both views and the disparity;
+    /// `None` keeps full images (then every image of a batch must have the same size).
+    pub crop: Option<(usize, usize)>,
+    /// Shuffle the samples at every epoch.
+    pub shuffle: bool,
+    /// Drop a last, incomplete batch.
+    pub drop_last: bool,
+    /// Worker threads (0 = decode on the consumer's thread).
+    pub workers: usize,
+    /// Batches decoded ahead of the consumer at most.
+    pub prefetch: usize,
+    /// Seed of shuffling and cropping.
+    pub seed: u64,
+}
+
+impl Default for LoaderConfig {
+    fn default() -> Self {
+        LoaderConfig {
+            batch_size: 1,
+            crop: None,
+            shuffle: false,
+            drop_last: false,
+            workers: 2,
+            prefetch: 4,
+            seed: 0,
+        }
+    }
+}
+
+/// One sample after decoding and transforms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadedSample {
+    /// The sample's name.
+    pub name: String,
+    /// Height after cropping.
+    pub height: usize,
+    /// Width after cropping.
+    pub width: usize,
+    /// Left view, `3 x H x W`, ImageNet-normalised.
+    pub left: Vec<f32>,
+    /// Right view, `3 x H x W`, ImageNet-normalised.
+    pub right: Vec<f32>,
+    /// Left disparity, `H x W`, as stored (invalid pixels 0 or non-finite).
+    pub disparity: Option<Vec<f32>>,
+}
+
+/// A batch of samples, in NCHW layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    /// Position of the batch in its epoch.
+    pub index: usize,
+    /// Names of the samples, in batch order.
+    pub names: Vec<String>,
+    /// Height of every sample.
+    pub height: usize,
+    /// Width of every sample.
+    pub width: usize,
+    /// `N x 3 x H x W` left views.
+    pub left: Vec<f32>,
+    /// `N x 3 x H x W` right views.
+    pub right: Vec<f32>,
+    /// `N x H x W` ground truth, when every sample of the batch has one.
+    pub disparity: Option<Vec<f32>>,
+}
+
+impl Batch {
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Whether the batch holds no sample (never the case for a loader's batches).
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+}
+
+fn check_same_size(
+    first: (&std::path::Path, usize, usize),
+    other: (&std::path::Path, usize, usize),
+) -> Result<()> {
+    if (first.1, first.2) != (other.1, other.2) {
+        return Err(DataError::SizeMismatch {
+            first: first.0.to_path_buf(),
+            first_size: (first.1, first.2),
+            second: other.0.to_path_buf(),
+            second_size: (other.1, other.2),
+        });
+    }
+    Ok(())
+}
+
+/// Reads a sample's files and checks that their sizes agree.
+pub fn read_sample(sample: &StereoSample) -> Result<(RgbImage, RgbImage, Option<DisparityMap>)> {
+    let left = read_rgb(&sample.left)?;
+    let right = read_rgb(&sample.right)?;
+    check_same_size(
+        (&sample.left, left.width, left.height),
+        (&sample.right, right.width, right.height),
+    )?;
+    let disparity = match &sample.disparity {
+        Some(path) => {
+            let d = read_disparity(path)?;
+            check_same_size(
+                (&sample.left, left.width, left.height),
+                (path, d.width, d.height),
+            )?;
+            Some(d)
+        }
+        None => None,
+    };
+    Ok((left, right, disparity))
+}
+
+/// Reads, crops and normalises one sample. `crop_rng_parts` seeds the crop window.
+pub fn load_sample(
+    sample: &StereoSample,
+    crop: Option<(usize, usize)>,
+    crop_rng_parts: &[u64],
+) -> Result<LoadedSample> {
+    let (mut left, mut right, mut disparity) = read_sample(sample)?;
+    if let Some((ch, cw)) = crop {
+        let mut rng = rng_for(crop_rng_parts);
+        let win = CropWindow::random(&mut rng, left.height, left.width, ch, cw)
+            .map_err(|e| DataError::format(&sample.left, e.to_string()))?;
+        left = crop_rgb(&left, win);
+        right = crop_rgb(&right, win);
+        disparity = disparity.map(|d| crop_disparity(&d, win));
+    }
+    Ok(LoadedSample {
+        name: sample.name.clone(),
+        height: left.height,
+        width: left.width,
+        left: normalize_imagenet(&left),
+        right: normalize_imagenet(&right),
+        disparity: disparity.map(|d| d.data),
+    })
+}
+
+/// Stacks loaded samples into a batch; sizes must agree.
+fn collate(index: usize, samples: Vec<(LoadedSample, &StereoSample)>) -> Result<Batch> {
+    let (first, first_sample) = &samples[0];
+    let (height, width) = (first.height, first.width);
+    let first_path = first_sample.left.clone();
+    let with_gt = samples.iter().all(|(s, _)| s.disparity.is_some());
+    let mut batch = Batch {
+        index,
+        names: Vec::with_capacity(samples.len()),
+        height,
+        width,
+        left: Vec::with_capacity(samples.len() * 3 * height * width),
+        right: Vec::with_capacity(samples.len() * 3 * height * width),
+        disparity: with_gt.then(|| Vec::with_capacity(samples.len() * height * width)),
+    };
+    for (s, sample) in samples {
+        check_same_size(
+            (&first_path, width, height),
+            (&sample.left, s.width, s.height),
+        )?;
+        batch.names.push(s.name);
+        batch.left.extend_from_slice(&s.left);
+        batch.right.extend_from_slice(&s.right);
+        if let (Some(all), Some(d)) = (batch.disparity.as_mut(), s.disparity) {
+            all.extend_from_slice(&d);
+        }
+    }
+    Ok(batch)
+}
+
+/// Produces the batches of each epoch of a list of samples.
+#[derive(Debug, Clone)]
+pub struct BatchLoader {
+    samples: Arc<Vec<StereoSample>>,
+    config: LoaderConfig,
+}
+
+impl BatchLoader {
+    /// A loader over `samples`. Errors on an empty list or a zero batch size.
+    pub fn new(samples: Vec<StereoSample>, config: LoaderConfig) -> Result<Self> {
+        if samples.is_empty() {
+            return Err(DataError::Invalid("the loader was given no sample".into()));
+        }
+        if config.batch_size == 0 {
+            return Err(DataError::Invalid("batch size must be at least 1".into()));
+        }
+        if config.drop_last && samples.len() < config.batch_size {
+            return Err(DataError::Invalid(format!(
+                "{} samples cannot fill one batch of {} with drop_last",
+                samples.len(),
+                config.batch_size
+            )));
+        }
+        Ok(BatchLoader {
+            samples: Arc::new(samples),
+            config,
+        })
+    }
+
+    /// The samples, in index order.
+    pub fn samples(&self) -> &[StereoSample] {
+        &self.samples
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &LoaderConfig {
+        &self.config
+    }
+
+    /// Batches in each epoch.
+    pub fn batches_per_epoch(&self) -> usize {
+        let n = self.samples.len();
+        if self.config.drop_last {
+            n / self.config.batch_size
+        } else {
+            n.div_ceil(self.config.batch_size)
+        }
+    }
+
+    /// The sample indices of `epoch`, in visiting order.
+    pub fn epoch_order(&self, epoch: u64) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.samples.len()).collect();
+        if self.config.shuffle {
+            order.shuffle(&mut rng_for(&[self.config.seed, 0x5417, epoch]));
+        }
+        order.truncate(self.batches_per_epoch() * self.config.batch_size);
+        order
+    }
+
+    /// Builds batch `index` of an epoch order.
+    fn make_batch(
+        samples: &[StereoSample],
+        config: &LoaderConfig,
+        order: &[usize],
+        epoch: u64,
+        index: usize,
+    ) -> Result<Batch> {
+        let start = index * config.batch_size;
+        let end = (start + config.batch_size).min(order.len());
+        let loaded = order[start..end]
+            .iter()
+            .map(|&i| {
+                let sample = &samples[i];
+                load_sample(sample, config.crop, &[config.seed, 0xC409, epoch, i as u64])
+                    .map(|l| (l, sample))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        collate(index, loaded)
+    }
+
+    /// The batches of `epoch`, starting at batch `first_batch` (0 for a whole epoch; a
+    /// resumed run passes the batch it stopped at and gets exactly the remaining batches).
+    pub fn epoch(&self, epoch: u64, first_batch: usize) -> EpochBatches {
+        let order = Arc::new(self.epoch_order(epoch));
+        let total = self.batches_per_epoch();
+        let state = Arc::new(Shared {
+            queue: Mutex::new(Queue {
+                next_claim: first_batch,
+                next_yield: first_batch,
+                ready: BTreeMap::new(),
+                cancelled: false,
+            }),
+            changed: Condvar::new(),
+        });
+        let workers = (0..self.config.workers)
+            .map(|_| {
+                let (samples, config, order, state) = (
+                    self.samples.clone(),
+                    self.config.clone(),
+                    order.clone(),
+                    state.clone(),
+                );
+                std::thread::spawn(move || worker(&samples, &config, &order, epoch, total, &state))
+            })
+            .collect();
+        EpochBatches {
+            loader: self.clone(),
+            order,
+            epoch,
+            total,
+            state,
+            workers,
+        }
+    }
+}
+
+struct Queue {
+    next_claim: usize,
+    next_yield: usize,
+    ready: BTreeMap<usize, Result<Batch>>,
+    cancelled: bool,
+}
+
+struct Shared {
+    queue: Mutex<Queue>,
+    changed: Condvar,
+}
+
+fn worker(
+    samples: &[StereoSample],
+    config: &LoaderConfig,
+    order: &[usize],
+    epoch: u64,
+    total: usize,
+    state: &Shared,
+) {
+    loop {
+        let index = {
+            let mut q = state.queue.lock().expect("loader queue poisoned");
+            while !q.cancelled
+                && q.next_claim < total
+                && q.next_claim >= q.next_yield + config.prefetch.max(1)
+            {
+                q = state.changed.wait(q).expect("loader queue poisoned");
+            }
+            if q.cancelled || q.next_claim >= total {
+                return;
+            }
+            q.next_claim += 1;
+            q.next_claim - 1
+        };
+        let batch = BatchLoader::make_batch(samples, config, order, epoch, index);
+        let mut q = state.queue.lock().expect("loader queue poisoned");
+        q.ready.insert(index, batch);
+        state.changed.notify_all();
+    }
+}
+
+/// The batches of one epoch, in order. Dropping it stops the workers.
+pub struct EpochBatches {
+    loader: BatchLoader,
+    order: Arc<Vec<usize>>,
+    epoch: u64,
+    total: usize,
+    state: Arc<Shared>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+impl EpochBatches {
+    /// Batches in the whole epoch (including any skipped at the start).
+    pub fn total(&self) -> usize {
+        self.total
+    }
+}
+
+impl Iterator for EpochBatches {
+    type Item = Result<Batch>;
+
+    fn next(&mut self) -> Option<Result<Batch>> {
+        if self.workers.is_empty() {
+            let mut q = self.state.queue.lock().expect("loader queue poisoned");
+            if q.next_yield >= self.total {
+                return None;
+            }
+            let index = q.next_yield;
+            q.next_yield += 1;
+            drop(q);
+            let l = &self.loader;
+            return Some(BatchLoader::make_batch(
+                &l.samples,
+                &l.config,
+                &self.order,
+                self.epoch,
+                index,
+            ));
+        }
+        let mut q = self.state.queue.lock().expect("loader queue poisoned");
+        if q.next_yield >= self.total {
+            return None;
+        }
+        loop {
+            let index = q.next_yield;
+            if let Some(batch) = q.ready.remove(&index) {
+                q.next_yield += 1;
+                self.state.changed.notify_all();
+                return Some(batch);
+            }
+            q = self.state.changed.wait(q).expect("loader queue poisoned");
+        }
+    }
+}
+
+impl Drop for EpochBatches {
+    fn drop(&mut self) {
+        if let Ok(mut q) = self.state.queue.lock() {
+            q.cancelled = true;
+        }
+        self.state.changed.notify_all();
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}

@@ -1,0 +1,281 @@
+//! `ednet-data`: generate synthetic datasets, verify dataset trees, and inspect disparity
+//! files. A thin layer over the `ednet_data` library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand, ValueEnum};
+
+use ednet_data::check::{SplitReport, check_samples, file_stats};
+use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Pass, Split};
+use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
+
+/// Stereo dataset tools for EDNet.
+#[derive(Parser)]
+#[command(name = "ednet-data", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Layout {
+    Sceneflow,
+    Kitti2012,
+    Kitti2015,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CheckLayout {
+    Sceneflow,
+    Kitti2012,
+    Kitti2015,
+    List,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PassArg {
+    Final,
+    Clean,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Render a synthetic stereo dataset with exact ground truth, in the exact layout of
+    /// Scene Flow or KITTI. The same arguments always write the same bytes.
+    Synth {
+        /// Dataset layout to write.
+        #[arg(long, value_enum)]
+        layout: Layout,
+        /// Output root (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+        /// Number of pairs (Scene Flow: one in five goes to TEST; KITTI: this many
+        /// training and this many test pairs).
+        #[arg(long, default_value_t = 10)]
+        pairs: usize,
+        /// Image height.
+        #[arg(long, default_value_t = 540)]
+        height: usize,
+        /// Image width.
+        #[arg(long, default_value_t = 960)]
+        width: usize,
+        /// Random seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Walk a dataset, open every file, and report missing, corrupt or inconsistent files
+    /// and disparity statistics per split. Exits non-zero when anything is wrong.
+    Check {
+        /// Dataset layout.
+        #[arg(long, value_enum)]
+        layout: CheckLayout,
+        /// Dataset root.
+        #[arg(long)]
+        root: PathBuf,
+        /// File list (required for `--layout list`; paths relative to --root).
+        #[arg(long)]
+        list: Option<PathBuf>,
+        /// Scene Flow pass.
+        #[arg(long, value_enum, default_value = "final")]
+        pass: PassArg,
+        /// Scene Flow exclusion list.
+        #[arg(long)]
+        exclude: Option<PathBuf>,
+        /// Disparities at or above this are counted as outside the evaluated range.
+        #[arg(long, default_value_t = 192.0)]
+        max_disp: f32,
+        /// Decoding threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print one JSON object with width, height, channels, valid, min, max, mean of a PFM or
+    /// KITTI 16-bit PNG disparity file (PFM: non-finite invalid; PNG: 0 invalid).
+    Stats {
+        /// The file.
+        file: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("ednet-data: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Synth {
+            layout,
+            out,
+            pairs,
+            height,
+            width,
+            seed,
+        } => {
+            let layout = match layout {
+                Layout::Sceneflow => SynthLayout::SceneFlow,
+                Layout::Kitti2012 => SynthLayout::Kitti2012,
+                Layout::Kitti2015 => SynthLayout::Kitti2015,
+            };
+            let report = write_tree(&SynthRequest {
+                layout,
+                out: out.clone(),
+                pairs,
+                height,
+                width,
+                seed,
+            })?;
+            println!(
+                "wrote {} training and {} test pairs ({} files) to {}",
+                report.train_pairs,
+                report.test_pairs,
+                report.files.len(),
+                out.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Check {
+            layout,
+            root,
+            list,
+            pass,
+            exclude,
+            max_disp,
+            threads,
+            json,
+        } => {
+            let pass = match pass {
+                PassArg::Final => Pass::Final,
+                PassArg::Clean => Pass::Clean,
+            };
+            let (spec, splits) = match layout {
+                CheckLayout::Sceneflow => (
+                    DatasetSpec::Sceneflow {
+                        root,
+                        pass,
+                        exclude,
+                    },
+                    vec![("train", Split::Train), ("test", Split::Test)],
+                ),
+                CheckLayout::Kitti2012 | CheckLayout::Kitti2015 => {
+                    let ground_truth = KittiGroundTruth::Occ;
+                    let spec = if matches!(layout, CheckLayout::Kitti2012) {
+                        DatasetSpec::Kitti2012 { root, ground_truth }
+                    } else {
+                        DatasetSpec::Kitti2015 { root, ground_truth }
+                    };
+                    (
+                        spec,
+                        vec![("training", Split::TrainAll), ("testing", Split::Test)],
+                    )
+                }
+                CheckLayout::List => {
+                    let Some(list) = list else {
+                        bail!("--layout list needs --list FILE")
+                    };
+                    (
+                        DatasetSpec::List {
+                            root,
+                            train: Some(list),
+                            val: None,
+                            test: None,
+                        },
+                        vec![("list", Split::Train)],
+                    )
+                }
+            };
+            check(&spec, &splits, max_disp, threads, json)
+        }
+        Command::Stats { file } => {
+            let stats = file_stats(&file)?;
+            println!("{}", serde_json::to_string(&stats)?);
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn check(
+    spec: &DatasetSpec,
+    splits: &[(&str, Split)],
+    max_disp: f32,
+    threads: usize,
+    json: bool,
+) -> Result<ExitCode> {
+    let mut results = serde_json::Map::new();
+    let mut ok = true;
+    for (name, split) in splits {
+        let entry = match spec.index(*split) {
+            Ok(samples) => {
+                let report = check_samples(&samples, max_disp, threads);
+                ok &= !report.has_problems();
+                if !json {
+                    print_report(name, &report);
+                }
+                serde_json::to_value(&report).context("serialising the report")?
+            }
+            Err(e) => {
+                ok = false;
+                if !json {
+                    println!("{name}: cannot index: {e}");
+                }
+                serde_json::json!({ "error": e.to_string() })
+            }
+        };
+        results.insert((*name).to_string(), entry);
+    }
+    if json {
+        println!("{}", serde_json::json!({ "ok": ok, "splits": results }));
+    } else {
+        println!(
+            "{}",
+            if ok {
+                "OK: no problem found"
+            } else {
+                "PROBLEMS FOUND (see above)"
+            }
+        );
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+fn print_report(name: &str, r: &SplitReport) {
+    println!(
+        "{name}: {} samples, {} readable, {} with ground truth",
+        r.samples, r.readable, r.with_ground_truth
+    );
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    if r.with_ground_truth > 0 {
+        println!(
+            "  disparity: {} of {} pixels valid ({:.1} %), min {}, max {}, mean {}, {} at or above max_disp",
+            r.disparity.valid,
+            r.disparity_pixels,
+            100.0 * r.disparity.valid as f64 / r.disparity_pixels.max(1) as f64,
+            fmt(r.disparity.min),
+            fmt(r.disparity.max),
+            fmt(r.disparity.mean),
+            r.above_max_disp
+        );
+    }
+    for p in &r.missing {
+        println!("  missing: {}", p.display());
+    }
+    for c in &r.corrupt {
+        println!("  corrupt: {c}");
+    }
+    for m in &r.size_mismatches {
+        println!("  {m}");
+    }
+}

@@ -1,0 +1,38 @@
+//! A stereo sample: where its two views and its ground truth live.
+
+use std::path::PathBuf;
+
+/// Whether a ground-truth map covers every pixel or only some.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GroundTruthDensity {
+    /// Every pixel has a value (Scene Flow PFM).
+    Dense,
+    /// Invalid pixels are marked 0 (KITTI 16-bit PNG).
+    Sparse,
+}
+
+/// One stereo pair and, when known, its left disparity ground truth.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StereoSample {
+    /// A stable, unique name (used for per-image metrics and prediction file names), e.g.
+    /// `FlyingThings3D/TRAIN/A/0000/0006` or `000012_10`.
+    pub name: String,
+    /// Left view (PNG or JPEG).
+    pub left: PathBuf,
+    /// Right view (PNG or JPEG).
+    pub right: PathBuf,
+    /// Left disparity (PFM or KITTI PNG); `None` for test sets without ground truth.
+    pub disparity: Option<PathBuf>,
+    /// Dense or sparse ground truth (meaningless without `disparity`).
+    pub density: GroundTruthDensity,
+}
+
+impl StereoSample {
+    /// Every file this sample refers to.
+    pub fn files(&self) -> impl Iterator<Item = &PathBuf> {
+        [&self.left, &self.right]
+            .into_iter()
+            .chain(self.disparity.as_ref())
+    }
+}

@@ -1,0 +1,2 @@
+//! EDNet model crate.
+pub mod backend;
