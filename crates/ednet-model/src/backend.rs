@@ -1,1 +1,216 @@
-pub fn x() {}
+//! Run-time backend selection: one model code, any Burn backend compiled in.
+//!
+//! `flex` (burn-flex, pure Rust, multi-threaded) is the default CPU backend and the only CPU
+//! backend that trains EDNet; `ndarray` runs inference only (it lacks a bilinear
+//! interpolation backward); `wgpu` (Vulkan / Metal / DX12) and `cuda` are cargo features.
+
+use std::fmt;
+use std::str::FromStr;
+
+use burn::tensor::{Device, Tensor};
+
+/// A Burn backend this project can run on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendKind {
+    /// burn-flex: the default CPU backend (training and inference).
+    #[default]
+    Flex,
+    /// burn-ndarray: CPU, inference only.
+    Ndarray,
+    /// burn-wgpu: GPUs through Vulkan, Metal or DX12 (cargo feature `wgpu`).
+    Wgpu,
+    /// burn-cuda: NVIDIA GPUs (cargo feature `cuda`).
+    Cuda,
+}
+
+impl BackendKind {
+    /// Every backend, compiled in or not.
+    pub const ALL: [BackendKind; 4] = [
+        BackendKind::Flex,
+        BackendKind::Ndarray,
+        BackendKind::Wgpu,
+        BackendKind::Cuda,
+    ];
+
+    /// The name used on command lines and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendKind::Flex => "flex",
+            BackendKind::Ndarray => "ndarray",
+            BackendKind::Wgpu => "wgpu",
+            BackendKind::Cuda => "cuda",
+        }
+    }
+
+    /// The cargo feature that compiles this backend in.
+    pub fn feature(self) -> &'static str {
+        self.name()
+    }
+
+    /// Whether this binary was built with the backend.
+    pub fn is_compiled(self) -> bool {
+        match self {
+            BackendKind::Flex => cfg!(feature = "flex"),
+            BackendKind::Ndarray => cfg!(feature = "ndarray"),
+            BackendKind::Wgpu => cfg!(feature = "wgpu"),
+            BackendKind::Cuda => cfg!(feature = "cuda"),
+        }
+    }
+
+    /// Whether the backend can train EDNet (has every backward op EDNet needs).
+    pub fn can_train(self) -> bool {
+        !matches!(self, BackendKind::Ndarray)
+    }
+}
+
+impl fmt::Display for BackendKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for BackendKind {
+    type Err = BackendError;
+    fn from_str(s: &str) -> Result<Self, BackendError> {
+        BackendKind::ALL
+            .into_iter()
+            .find(|b| b.name() == s)
+            .ok_or_else(|| BackendError::Unknown(s.to_string()))
+    }
+}
+
+/// Why a backend cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum BackendError {
+    /// Not one of the backend names.
+    #[error("unknown backend {0:?}: expected one of flex, ndarray, wgpu, cuda")]
+    Unknown(String),
+    /// Known but not compiled into this binary.
+    #[error(
+        "backend {0} is not compiled into this binary: rebuild with `--features {feature}` \
+         (compiled in: {compiled})",
+        feature = .0.feature(),
+        compiled = compiled_backends().iter().map(|b| b.name()).collect::<Vec<_>>().join(", ")
+    )]
+    NotCompiled(BackendKind),
+    /// Compiled in, but no usable device (for example no GPU adapter).
+    #[error("backend {backend} has no usable device: {reason}")]
+    NoDevice {
+        /// The backend.
+        backend: BackendKind,
+        /// What went wrong.
+        reason: String,
+    },
+    /// The backend cannot run training.
+    #[error(
+        "backend {0} cannot train EDNet (it has no backward for bilinear interpolation); \
+         train on flex (CPU) or wgpu/cuda (GPU) and use {0} for inference"
+    )]
+    CannotTrain(BackendKind),
+}
+
+/// The backends compiled into this binary.
+pub fn compiled_backends() -> Vec<BackendKind> {
+    BackendKind::ALL.into_iter().filter(|b| b.is_compiled()).collect()
+}
+
+#[allow(unreachable_code, unused_variables)]
+fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
+    match kind {
+        #[cfg(feature = "flex")]
+        BackendKind::Flex => return Ok(Device::flex()),
+        #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
+        BackendKind::Ndarray => return Ok(Device::ndarray()),
+        #[cfg(feature = "wgpu")]
+        BackendKind::Wgpu => return Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        #[cfg(feature = "cuda")]
+        BackendKind::Cuda => return Ok(Device::cuda(0)),
+        _ => {}
+    }
+    Err(BackendError::NotCompiled(kind))
+}
+
+/// Runs a one-element computation on `device` to find out whether it works. GPU backends
+/// without an adapter panic on their device thread; the panic is caught (and silenced) here
+/// and turned into an error.
+fn probe(kind: BackendKind, device: &Device) -> Result<(), BackendError> {
+    let previous_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let device_for_probe = device.clone();
+    let outcome = std::panic::catch_unwind(move || {
+        let t = Tensor::<1>::ones([2], &device_for_probe) * 2.0;
+        t.sum().into_scalar::<f32>()
+    });
+    std::panic::set_hook(previous_hook);
+    match outcome {
+        Ok(v) if (v - 4.0).abs() < 1e-6 => Ok(()),
+        Ok(v) => Err(BackendError::NoDevice {
+            backend: kind,
+            reason: format!("self-test computed {v} instead of 4"),
+        }),
+        Err(payload) => {
+            let reason = payload
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "the backend panicked while starting".into());
+            Err(BackendError::NoDevice { backend: kind, reason })
+        }
+    }
+}
+
+/// A working device of backend `kind` for inference.
+pub fn inference_device(kind: BackendKind) -> Result<Device, BackendError> {
+    let device = raw_device(kind)?;
+    probe(kind, &device)?;
+    Ok(device)
+}
+
+/// A working, autodiff-enabled device of backend `kind` for training.
+pub fn training_device(kind: BackendKind) -> Result<Device, BackendError> {
+    if !kind.can_train() {
+        return Err(BackendError::CannotTrain(kind));
+    }
+    Ok(inference_device(kind)?.autodiff())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_parse_and_unknown_names_are_refused() {
+        for b in BackendKind::ALL {
+            assert_eq!(b.name().parse::<BackendKind>().unwrap(), b);
+        }
+        let err = "tpu".parse::<BackendKind>().unwrap_err().to_string();
+        assert!(err.contains("tpu") && err.contains("flex"), "{err}");
+    }
+
+    #[test]
+    fn the_default_cpu_backend_works_and_trains() {
+        assert!(BackendKind::Flex.is_compiled());
+        let device = training_device(BackendKind::Flex).unwrap();
+        let x = Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device).require_grad();
+        let grads = (x.clone() * x.clone()).sum().backward();
+        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        assert_eq!(g, vec![2.0, 4.0, 6.0]);
+    }
+
+    #[test]
+    fn ndarray_is_for_inference_only() {
+        assert!(inference_device(BackendKind::Ndarray).is_ok());
+        let err = training_device(BackendKind::Ndarray).unwrap_err().to_string();
+        assert!(err.contains("cannot train"), "{err}");
+    }
+
+    #[test]
+    fn a_backend_missing_from_the_build_is_a_clear_error() {
+        for b in BackendKind::ALL.into_iter().filter(|b| !b.is_compiled()) {
+            let err = inference_device(b).unwrap_err().to_string();
+            assert!(err.contains("not compiled") && err.contains(&format!("--features {}", b.name())), "{err}");
+        }
+    }
+}
