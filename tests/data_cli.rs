@@ -16,8 +16,19 @@ fn text(bytes: &[u8]) -> String {
 
 fn synth(layout: &str, out: &Path) {
     let o = ednet_data(&[
-        "synth", "--layout", layout, "--out", out.to_str().unwrap(), "--pairs", "5", "--height", "32",
-        "--width", "64", "--seed", "1",
+        "synth",
+        "--layout",
+        layout,
+        "--out",
+        out.to_str().unwrap(),
+        "--pairs",
+        "5",
+        "--height",
+        "32",
+        "--width",
+        "64",
+        "--seed",
+        "1",
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
 }
@@ -28,12 +39,27 @@ fn synth_then_check_passes_and_json_is_machine_readable() {
     for layout in ["sceneflow", "kitti2012", "kitti2015"] {
         let root = dir.path().join(layout);
         synth(layout, &root);
-        let o = ednet_data(&["check", "--layout", layout, "--root", root.to_str().unwrap(), "--json"]);
-        assert!(o.status.success(), "{layout}: {}{}", text(&o.stdout), text(&o.stderr));
+        let o = ednet_data(&[
+            "check",
+            "--layout",
+            layout,
+            "--root",
+            root.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(
+            o.status.success(),
+            "{layout}: {}{}",
+            text(&o.stdout),
+            text(&o.stderr)
+        );
         let v: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
         assert_eq!(v["ok"], true);
         let splits = v["splits"].as_object().unwrap();
-        let total: u64 = splits.values().map(|s| s["samples"].as_u64().unwrap()).sum();
+        let total: u64 = splits
+            .values()
+            .map(|s| s["samples"].as_u64().unwrap())
+            .sum();
         assert_eq!(total, if layout == "sceneflow" { 5 } else { 10 });
     }
 }
@@ -45,11 +71,23 @@ fn check_fails_and_names_a_missing_or_corrupt_file() {
     let gt = dir.path().join("training/disp_occ_0/000002_10.png");
     std::fs::write(&gt, b"\x89PNG\r\n\x1a\nnot really").unwrap();
     std::fs::remove_file(dir.path().join("training/image_3/000003_10.png")).unwrap();
-    let o = ednet_data(&["check", "--layout", "kitti2015", "--root", dir.path().to_str().unwrap()]);
+    let o = ednet_data(&[
+        "check",
+        "--layout",
+        "kitti2015",
+        "--root",
+        dir.path().to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let out = text(&o.stdout);
-    assert!(out.contains("missing:") && out.contains("image_3/000003_10.png"), "{out}");
-    assert!(out.contains("corrupt:") && out.contains("disp_occ_0/000002_10.png"), "{out}");
+    assert!(
+        out.contains("missing:") && out.contains("image_3/000003_10.png"),
+        "{out}"
+    );
+    assert!(
+        out.contains("corrupt:") && out.contains("disp_occ_0/000002_10.png"),
+        "{out}"
+    );
 }
 
 #[test]
@@ -65,7 +103,14 @@ fn stats_prints_exactly_one_json_object() {
     for key in ["width", "height", "channels", "valid", "min", "max", "mean"] {
         assert!(v.get(key).is_some(), "missing {key}: {stdout}");
     }
-    assert_eq!((v["width"].as_u64(), v["height"].as_u64(), v["channels"].as_u64()), (Some(64), Some(32), Some(1)));
+    assert_eq!(
+        (
+            v["width"].as_u64(),
+            v["height"].as_u64(),
+            v["channels"].as_u64()
+        ),
+        (Some(64), Some(32), Some(1))
+    );
     // Cross-check with the library: valid = non-zero pixels.
     let map = ednet_data::disparity::read_disparity(&file).unwrap();
     let valid: Vec<f32> = map.data.iter().copied().filter(|&d| d != 0.0).collect();
@@ -78,19 +123,33 @@ fn stats_prints_exactly_one_json_object() {
 fn stats_on_bad_input_fails_on_stderr_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let rgb = dir.path().join("view.png");
-    ednet_data::image_io::write_rgb_png(&rgb, &ednet_data::image_io::RgbImage { width: 2, height: 2, data: vec![9; 12] })
-        .unwrap();
+    ednet_data::image_io::write_rgb_png(
+        &rgb,
+        &ednet_data::image_io::RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![9; 12],
+        },
+    )
+    .unwrap();
     let truncated = dir.path().join("cut.pfm");
     std::fs::write(&truncated, b"Pf\n64 64\n-1\n\0\0\0\0").unwrap();
     for (file, reason) in [
         (rgb.to_str().unwrap().to_string(), "16-bit greyscale"),
         (truncated.to_str().unwrap().to_string(), "truncated"),
-        (dir.path().join("absent.pfm").to_str().unwrap().to_string(), "absent.pfm"),
+        (
+            dir.path().join("absent.pfm").to_str().unwrap().to_string(),
+            "absent.pfm",
+        ),
     ] {
         let o = ednet_data(&["stats", &file]);
         assert!(!o.status.success());
         assert!(o.stdout.is_empty());
         let err = text(&o.stderr);
-        assert!(err.contains(Path::new(&file).file_name().unwrap().to_str().unwrap()) && err.contains(reason), "{err}");
+        assert!(
+            err.contains(Path::new(&file).file_name().unwrap().to_str().unwrap())
+                && err.contains(reason),
+            "{err}"
+        );
     }
 }

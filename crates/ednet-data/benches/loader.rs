@@ -11,7 +11,10 @@ use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
 
 fn main() {
-    let pairs: usize = std::env::var("EDNET_BENCH_PAIRS").ok().and_then(|v| v.parse().ok()).unwrap_or(40);
+    let pairs: usize = std::env::var("EDNET_BENCH_PAIRS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(40);
     let dir = tempfile::tempdir().expect("temporary folder");
     write_tree(&SynthRequest {
         layout: SynthLayout::SceneFlow,
@@ -22,15 +25,30 @@ fn main() {
         seed: 1,
     })
     .expect("synthetic tree");
-    let spec = DatasetSpec::Sceneflow { root: dir.path().into(), pass: Pass::Final, exclude: None };
+    let spec = DatasetSpec::Sceneflow {
+        root: dir.path().into(),
+        pass: Pass::Final,
+        exclude: None,
+    };
     let samples = spec.index(Split::Train).expect("index");
-    println!("loader: {} Scene Flow-sized pairs (960 x 540 PNG + PFM), crop 320 x 640, batch 8", samples.len());
+    println!(
+        "loader: {} Scene Flow-sized pairs (960 x 540 PNG + PFM), crop 320 x 640, batch 8",
+        samples.len()
+    );
     println!("| workers | batches | pairs/s | ms per batch of 8 |");
     println!("| --- | --- | --- | --- |");
     for workers in [0, 1, 2] {
         let loader = BatchLoader::new(
             samples.clone(),
-            LoaderConfig { batch_size: 8, crop: Some((320, 640)), shuffle: true, drop_last: true, workers, prefetch: 4, seed: 0 },
+            LoaderConfig {
+                batch_size: 8,
+                crop: Some((320, 640)),
+                shuffle: true,
+                drop_last: true,
+                workers,
+                prefetch: 4,
+                seed: 0,
+            },
         )
         .expect("loader");
         // Warm the page cache once.
@@ -44,6 +62,10 @@ fn main() {
         }
         let secs = start.elapsed().as_secs_f64();
         let batches = count / 8;
-        println!("| {workers} | {batches} | {:.1} | {:.0} |", count as f64 / secs, 1000.0 * secs / batches as f64);
+        println!(
+            "| {workers} | {batches} | {:.1} | {:.0} |",
+            count as f64 / secs,
+            1000.0 * secs / batches as f64
+        );
     }
 }

@@ -10,7 +10,9 @@ use std::str::FromStr;
 use burn::tensor::{Device, Tensor};
 
 /// A Burn backend this project can run on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum BackendKind {
     /// burn-flex: the default CPU backend (training and inference).
@@ -112,7 +114,10 @@ pub enum BackendError {
 
 /// The backends compiled into this binary.
 pub fn compiled_backends() -> Vec<BackendKind> {
-    BackendKind::ALL.into_iter().filter(|b| b.is_compiled()).collect()
+    BackendKind::ALL
+        .into_iter()
+        .filter(|b| b.is_compiled())
+        .collect()
 }
 
 #[allow(unreachable_code, unused_variables)]
@@ -156,7 +161,10 @@ fn probe(kind: BackendKind, device: &Device) -> Result<(), BackendError> {
                 .cloned()
                 .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
                 .unwrap_or_else(|| "the backend panicked while starting".into());
-            Err(BackendError::NoDevice { backend: kind, reason })
+            Err(BackendError::NoDevice {
+                backend: kind,
+                reason,
+            })
         }
     }
 }
@@ -195,14 +203,21 @@ mod tests {
         let device = training_device(BackendKind::Flex).unwrap();
         let x = Tensor::<1>::from_floats([1.0, 2.0, 3.0], &device).require_grad();
         let grads = (x.clone() * x.clone()).sum().backward();
-        let g = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+        let g = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert_eq!(g, vec![2.0, 4.0, 6.0]);
     }
 
     #[test]
     fn ndarray_is_for_inference_only() {
         assert!(inference_device(BackendKind::Ndarray).is_ok());
-        let err = training_device(BackendKind::Ndarray).unwrap_err().to_string();
+        let err = training_device(BackendKind::Ndarray)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("cannot train"), "{err}");
     }
 
@@ -210,7 +225,10 @@ mod tests {
     fn a_backend_missing_from_the_build_is_a_clear_error() {
         for b in BackendKind::ALL.into_iter().filter(|b| !b.is_compiled()) {
             let err = inference_device(b).unwrap_err().to_string();
-            assert!(err.contains("not compiled") && err.contains(&format!("--features {}", b.name())), "{err}");
+            assert!(
+                err.contains("not compiled") && err.contains(&format!("--features {}", b.name())),
+                "{err}"
+            );
         }
     }
 }
