@@ -15,7 +15,7 @@ pub fn splitmix64(mut z: u64) -> u64 {
 pub fn mix_seed(parts: &[u64]) -> u64 {
     parts
         .iter()
-        .fold(0x5EED_0F_ED_u64, |acc, &p| splitmix64(acc ^ splitmix64(p)))
+        .fold(0x5EED_0FED_u64, |acc, &p| splitmix64(acc ^ splitmix64(p)))
 }
 
 /// A random generator for one (seed, purpose, index) triple.

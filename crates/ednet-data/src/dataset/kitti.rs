@@ -74,7 +74,7 @@ fn folders(year: KittiYear) -> Folders {
 
 /// Whether a training image id belongs to the common validation split.
 pub fn is_kitti_validation_id(year: KittiYear, id: u32) -> bool {
-    id % 5 == 0 || (year == KittiYear::K2012 && id == 193)
+    id.is_multiple_of(5) || (year == KittiYear::K2012 && id == 193)
 }
 
 /// The numeric id of a `NNNNNN_10.png` file name.
