@@ -1,0 +1,64 @@
+//! The residual hourglass of the attention-based residual module (PSMNet-style, 2-D, no
+//! biases).
+
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+use super::conv::{ConvBn, ConvTransposeBn, conv2d};
+
+/// Width `P` of the hourglass.
+pub const HOURGLASS_WIDTH: usize = 32;
+
+/// c1..c6 and the 1x1 output of the hourglass; the field names are PyTorch's.
+#[derive(Module, Debug)]
+pub struct Hourglass {
+    /// Conv3x3(C+10, P, s2) + BN.
+    pub conv1: ConvBn,
+    /// Conv3x3(P, 2P) + BN.
+    pub conv2: ConvBn,
+    /// Conv3x3(2P, 4P, s2) + BN.
+    pub conv3: ConvBn,
+    /// Conv3x3(4P, 4P) + BN.
+    pub conv4: ConvBn,
+    /// ConvT3x3(4P, 2P, s2) + BN.
+    pub conv5: ConvTransposeBn,
+    /// ConvT3x3(2P, P, s2) + BN.
+    pub conv6: ConvTransposeBn,
+    /// Conv1x1(C+10, P): skip from the input to c6.
+    pub redir1: Conv2d,
+    /// Conv1x1(2P, 2P): skip from c2 to c5.
+    pub redir2: Conv2d,
+    /// Conv1x1(P, 1): the residual.
+    pub res: Conv2d,
+}
+
+impl Hourglass {
+    /// An hourglass over `in_channels` input channels.
+    pub fn new(in_channels: usize, device: &Device) -> Self {
+        let p = HOURGLASS_WIDTH;
+        Hourglass {
+            conv1: ConvBn::new(in_channels, p, 3, 2, device),
+            conv2: ConvBn::new(p, 2 * p, 3, 1, device),
+            conv3: ConvBn::new(2 * p, 4 * p, 3, 2, device),
+            conv4: ConvBn::new(4 * p, 4 * p, 3, 1, device),
+            conv5: ConvTransposeBn::new(4 * p, 2 * p, device),
+            conv6: ConvTransposeBn::new(2 * p, p, device),
+            redir1: conv2d(in_channels, p, 1, 1, false, device),
+            redir2: conv2d(2 * p, 2 * p, 1, 1, false, device),
+            res: conv2d(p, 1, 1, 1, false, device),
+        }
+    }
+
+    /// `[N, C+10, H, W] -> [N, 1, H, W]` (H and W multiples of 4).
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let c1 = relu(self.conv1.forward(x.clone()));
+        let c2 = relu(self.conv2.forward(c1));
+        let c3 = relu(self.conv3.forward(c2.clone()));
+        let c4 = relu(self.conv4.forward(c3));
+        let c5 = relu(self.conv5.forward(c4) + self.redir2.forward(c2));
+        let c6 = relu(self.conv6.forward(c5) + self.redir1.forward(x));
+        self.res.forward(c6)
+    }
+}

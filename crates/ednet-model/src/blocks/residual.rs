@@ -1,0 +1,78 @@
+//! The attention-based residual module `Residual_s` (Section III-C): refines an upsampled
+//! disparity with the photometric error of warping the right image onto the left.
+
+use burn::module::Module;
+use burn::tensor::module::avg_pool2d;
+use burn::tensor::ops::AvgPoolOptions;
+use burn::tensor::{Device, Tensor};
+
+use super::attention::SpatialAttention;
+use super::hourglass::Hourglass;
+use super::warp::warp_right_to_left;
+
+/// Channels of the query: left (3), right (3), error (3), disparity (1).
+pub const QUERY_CHANNELS: usize = 10;
+
+/// The residual module of one scale.
+#[derive(Module, Debug)]
+pub struct ResidualModule {
+    /// Spatial attention; `None` for EDNet-NA (attention fixed to 1).
+    pub attention: Option<SpatialAttention>,
+    /// c1 .. c6 of the hourglass.
+    pub hourglass: Hourglass,
+    /// The scale `s` (the module works at 1 / 2^s).
+    pub scale: usize,
+    /// Whether the photometric error map is computed at this scale (zeros otherwise).
+    pub use_error_map: bool,
+}
+
+impl ResidualModule {
+    /// The module of scale `s` whose decoder feature has `feature_channels` channels.
+    pub fn new(
+        scale: usize,
+        feature_channels: usize,
+        with_attention: bool,
+        use_error_map: bool,
+        device: &Device,
+    ) -> Self {
+        ResidualModule {
+            attention: with_attention.then(|| SpatialAttention::new(QUERY_CHANNELS, device)),
+            hourglass: Hourglass::new(feature_channels + QUERY_CHANNELS, device),
+            scale,
+            use_error_map,
+        }
+    }
+
+    /// The residual to add to `up` (both `[N, 1, h, w]`, full-resolution pixel units).
+    ///
+    /// `left` and `right` are the full-resolution normalised images `[N, 3, H, W]`,
+    /// `feature` the decoder feature at this scale `[N, C, h, w]`.
+    pub fn forward(
+        &self,
+        left: Tensor<4>,
+        right: Tensor<4>,
+        up: Tensor<4>,
+        feature: Tensor<4>,
+    ) -> Tensor<4> {
+        let f = 1usize << self.scale;
+        let (left, right) = if f > 1 {
+            let pool = |t| avg_pool2d(t, AvgPoolOptions::new([f, f]));
+            (pool(left), pool(right))
+        } else {
+            (left, right)
+        };
+        let d = up.div_scalar(f as f64);
+        let error = if self.use_error_map {
+            warp_right_to_left(right.clone(), d.clone()) - left.clone()
+        } else {
+            left.zeros_like()
+        };
+        let query = Tensor::cat(vec![left, right, error, d], 1);
+        let x = Tensor::cat(vec![feature, query.clone()], 1);
+        let x = match &self.attention {
+            Some(attention) => x * attention.forward(query),
+            None => x,
+        };
+        self.hourglass.forward(x).mul_scalar(f as f64)
+    }
+}

@@ -1,0 +1,262 @@
+//! EDNet: encoder, combined volume, aggregation, decoder, residual refinement.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, ConvTranspose2d};
+use burn::tensor::activation::relu;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::{Device, Tensor};
+
+use crate::blocks::conv::{ConvLeaky, UpConv, conv2d, iconv};
+use crate::blocks::cost_volume::{SqueezedConcatenation, correlation_volume};
+use crate::blocks::res_block::ResBlock;
+use crate::blocks::residual::ResidualModule;
+use crate::config::EdNetConfig;
+
+/// The four predictions of a training forward, all `[N, 1, h, w]` in full-resolution
+/// pixel units.
+#[derive(Debug, Clone)]
+pub struct MultiScale {
+    /// Full resolution.
+    pub full: Tensor<4>,
+    /// 1/2 resolution.
+    pub half: Tensor<4>,
+    /// 1/4 resolution.
+    pub quarter: Tensor<4>,
+    /// 1/8 resolution.
+    pub eighth: Tensor<4>,
+}
+
+impl MultiScale {
+    /// The predictions from full to 1/8 resolution.
+    pub fn into_vec(self) -> Vec<Tensor<4>> {
+        vec![self.full, self.half, self.quarter, self.eighth]
+    }
+}
+
+/// The EDNet network. Field names follow the public PyTorch implementation's modules.
+#[derive(Module, Debug)]
+pub struct EdNet {
+    /// conv(3, 64, k7, s2).
+    pub conv1: ConvLeaky,
+    /// ResBlock(64, 128, s2).
+    pub conv2: ResBlock,
+    /// ResBlock(128, 256, s2).
+    pub conv3: ResBlock,
+    /// ResBlock(256, 32) on the left conv3 features.
+    pub conv_redir: ResBlock,
+    /// ResBlock(256, 32) compressing both views before the concatenation volume.
+    pub conv_compress: Option<ResBlock>,
+    /// 3-D aggregation of the concatenation volume.
+    pub conv3d: Option<SqueezedConcatenation>,
+    /// ResBlock(80, 256) on the combined volume.
+    pub conv3_1: ResBlock,
+    /// ResBlock(256, 512, s2).
+    pub conv4: ResBlock,
+    /// ResBlock(512, 512).
+    pub conv4_1: ResBlock,
+    /// ResBlock(512, 512, s2).
+    pub conv5: ResBlock,
+    /// ResBlock(512, 512).
+    pub conv5_1: ResBlock,
+    /// ResBlock(512, 1024, s2).
+    pub conv6: ResBlock,
+    /// ResBlock(1024, 1024).
+    pub conv6_1: ResBlock,
+    /// upconv(1024, 512).
+    pub upconv5: UpConv,
+    /// upconv(512, 256).
+    pub upconv4: UpConv,
+    /// upconv(256, 128).
+    pub upconv3: UpConv,
+    /// upconv(128, 64).
+    pub upconv2: UpConv,
+    /// upconv(64, 32).
+    pub upconv1: UpConv,
+    /// upconv(32, 16).
+    pub upconv0: UpConv,
+    /// iconv(1024, 512).
+    pub iconv5: ConvTranspose2d,
+    /// iconv(768, 256).
+    pub iconv4: ConvTranspose2d,
+    /// iconv(384, 128).
+    pub iconv3: ConvTranspose2d,
+    /// iconv(192, 64).
+    pub iconv2: ConvTranspose2d,
+    /// iconv(96, 32).
+    pub iconv1: ConvTranspose2d,
+    /// iconv(19, 32).
+    pub iconv0: ConvTranspose2d,
+    /// Conv2d(128, 1, k3, no bias): the 1/8 prediction.
+    pub disp3: Conv2d,
+    /// Residual module at 1/4.
+    pub res_submodule_2: Option<ResidualModule>,
+    /// Residual module at 1/2.
+    pub res_submodule_1: Option<ResidualModule>,
+    /// Residual module at full resolution.
+    pub res_submodule_0: Option<ResidualModule>,
+    /// Disparity levels at 1/8 (`max_disp / 8`).
+    pub levels: usize,
+    /// Whether the correlation volume is used.
+    pub use_correlation: bool,
+}
+
+/// What the encoder computes for one view.
+struct Features {
+    conv1: Tensor<4>,
+    conv2: Tensor<4>,
+    conv3: Tensor<4>,
+}
+
+/// Bilinear x2 upsampling with `align_corners = false`; values are not rescaled.
+pub fn upsample2(t: Tensor<4>) -> Tensor<4> {
+    let [_, _, h, w] = t.dims();
+    interpolate(
+        t,
+        InterpolateOptions::new(InterpolateMode::Bilinear)
+            .with_align_corners(false)
+            .with_output_size([2 * h, 2 * w]),
+    )
+}
+
+impl EdNet {
+    /// A freshly initialised network (Kaiming-normal 2-D convolutions, zero biases).
+    ///
+    /// # Panics
+    /// If `config` is invalid (see [`EdNetConfig::validate`]).
+    pub fn new(config: &EdNetConfig, device: &Device) -> Self {
+        if let Err(e) = config.validate() {
+            panic!("invalid EDNet configuration: {e}");
+        }
+        let v = config.variant;
+        let residual = |scale: usize, channels: usize| {
+            v.residual().then(|| {
+                ResidualModule::new(
+                    scale,
+                    channels,
+                    v.attention(),
+                    config.error_maps_at.contains(&scale),
+                    device,
+                )
+            })
+        };
+        EdNet {
+            conv1: ConvLeaky::new(3, 64, 7, 2, device),
+            conv2: ResBlock::new(64, 128, 2, device),
+            conv3: ResBlock::new(128, 256, 2, device),
+            conv_redir: ResBlock::new(256, 32, 1, device),
+            conv_compress: v
+                .squeezed_concatenation()
+                .then(|| ResBlock::new(256, 32, 1, device)),
+            conv3d: v
+                .squeezed_concatenation()
+                .then(|| SqueezedConcatenation::new(64, device)),
+            conv3_1: ResBlock::new(config.combined_channels(), 256, 1, device),
+            conv4: ResBlock::new(256, 512, 2, device),
+            conv4_1: ResBlock::new(512, 512, 1, device),
+            conv5: ResBlock::new(512, 512, 2, device),
+            conv5_1: ResBlock::new(512, 512, 1, device),
+            conv6: ResBlock::new(512, 1024, 2, device),
+            conv6_1: ResBlock::new(1024, 1024, 1, device),
+            upconv5: UpConv::new(1024, 512, device),
+            upconv4: UpConv::new(512, 256, device),
+            upconv3: UpConv::new(256, 128, device),
+            upconv2: UpConv::new(128, 64, device),
+            upconv1: UpConv::new(64, 32, device),
+            upconv0: UpConv::new(32, 16, device),
+            iconv5: iconv(1024, 512, device),
+            iconv4: iconv(768, 256, device),
+            iconv3: iconv(384, 128, device),
+            iconv2: iconv(192, 64, device),
+            iconv1: iconv(96, 32, device),
+            iconv0: iconv(19, 32, device),
+            disp3: conv2d(128, 1, 3, 1, false, device),
+            res_submodule_2: residual(2, 64),
+            res_submodule_1: residual(1, 32),
+            res_submodule_0: residual(0, 32),
+            levels: config.levels(),
+            use_correlation: v.correlation(),
+        }
+    }
+
+    fn encode(&self, image: Tensor<4>) -> Features {
+        let conv1 = self.conv1.forward(image);
+        let conv2 = self.conv2.forward(conv1.clone());
+        let conv3 = self.conv3.forward(conv2.clone());
+        Features {
+            conv1,
+            conv2,
+            conv3,
+        }
+    }
+
+    /// Section III-B: [redir (32), correlation (D), squeezed concatenation (D)] at 1/8.
+    fn combined_volume(&self, left: Tensor<4>, right: Tensor<4>) -> Tensor<4> {
+        let mut parts = vec![self.conv_redir.forward(left.clone())];
+        if self.use_correlation {
+            parts.push(correlation_volume(left.clone(), right.clone(), self.levels));
+        }
+        if let (Some(compress), Some(aggregate)) = (&self.conv_compress, &self.conv3d) {
+            parts.push(aggregate.forward(
+                compress.forward(left),
+                compress.forward(right),
+                self.levels,
+            ));
+        }
+        Tensor::cat(parts, 1)
+    }
+
+    /// One refinement step: upsample the coarser prediction and add the residual.
+    fn refine(
+        module: &Option<ResidualModule>,
+        coarse: Tensor<4>,
+        left: &Tensor<4>,
+        right: &Tensor<4>,
+        feature: Tensor<4>,
+    ) -> Tensor<4> {
+        let up = upsample2(coarse);
+        match module {
+            Some(m) => relu(up.clone() + m.forward(left.clone(), right.clone(), up, feature)),
+            None => relu(up),
+        }
+    }
+
+    /// The four predictions (training mode). `left`, `right`: `[N, 3, H, W]`,
+    /// ImageNet-normalised, H and W multiples of 64.
+    pub fn forward_multiscale(&self, left: Tensor<4>, right: Tensor<4>) -> MultiScale {
+        // Encoder (weights shared by both views).
+        let l = self.encode(left.clone());
+        let r = self.encode(right.clone());
+        // Combined volume and 2-D aggregation encoder.
+        let conv3_1 = self.conv3_1.forward(self.combined_volume(l.conv3, r.conv3));
+        let conv4_1 = self.conv4_1.forward(self.conv4.forward(conv3_1.clone()));
+        let conv5_1 = self.conv5_1.forward(self.conv5.forward(conv4_1.clone()));
+        let conv6_1 = self.conv6_1.forward(self.conv6.forward(conv5_1.clone()));
+        // Decoder.
+        let step = |up: &UpConv, i: &ConvTranspose2d, x: Tensor<4>, skip: Tensor<4>| {
+            i.forward(Tensor::cat(vec![up.forward(x), skip], 1))
+        };
+        let iconv5 = step(&self.upconv5, &self.iconv5, conv6_1, conv5_1);
+        let iconv4 = step(&self.upconv4, &self.iconv4, iconv5, conv4_1);
+        let iconv3 = step(&self.upconv3, &self.iconv3, iconv4, conv3_1);
+        let pr3 = relu(self.disp3.forward(iconv3.clone()));
+        let iconv2 = step(&self.upconv2, &self.iconv2, iconv3, l.conv2);
+        let iconv1 = step(&self.upconv1, &self.iconv1, iconv2.clone(), l.conv1);
+        let iconv0 = step(&self.upconv0, &self.iconv0, iconv1.clone(), left.clone());
+        // Residual refinement, coarse to fine.
+        let pr2 = Self::refine(&self.res_submodule_2, pr3.clone(), &left, &right, iconv2);
+        let pr1 = Self::refine(&self.res_submodule_1, pr2.clone(), &left, &right, iconv1);
+        let pr0 = Self::refine(&self.res_submodule_0, pr1.clone(), &left, &right, iconv0);
+        MultiScale {
+            full: pr0,
+            half: pr1,
+            quarter: pr2,
+            eighth: pr3,
+        }
+    }
+
+    /// The full-resolution prediction `[N, 1, H, W]` (inference mode).
+    pub fn forward(&self, left: Tensor<4>, right: Tensor<4>) -> Tensor<4> {
+        self.forward_multiscale(left, right).full
+    }
+}
