@@ -13,6 +13,7 @@ pub mod blocks;
 pub mod config;
 pub mod model;
 pub mod summary;
+pub mod weights;
 
 pub use config::{EdNetConfig, Variant};
 pub use model::{EdNet, MultiScale};

@@ -1,0 +1,228 @@
+//! Building blocks against naive loop implementations and finite differences.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use ednet_model::blocks::batch_norm::BatchNormConfig;
+use ednet_model::blocks::cost_volume::{concatenation_volume, correlation_volume};
+use ednet_model::blocks::warp::warp_right_to_left;
+use ednet_model::model::upsample2;
+
+/// A small deterministic pseudo-random generator (no dependency needed).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+    fn vec(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.next()).collect()
+    }
+}
+
+fn tensor4(values: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+fn assert_close(a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + y.abs()),
+            "index {i}: {x} vs {y}"
+        );
+    }
+}
+
+#[test]
+fn correlation_matches_the_loop_definition() {
+    let device = Device::flex();
+    let (n, c, h, w, levels) = (2, 5, 3, 9, 4);
+    let mut rng = Lcg(1);
+    let l = rng.vec(n * c * h * w);
+    let r = rng.vec(n * c * h * w);
+    let got = values(correlation_volume(
+        tensor4(l.clone(), [n, c, h, w], &device),
+        tensor4(r.clone(), [n, c, h, w], &device),
+        levels,
+    ));
+    let at = |v: &[f32], b: usize, ch: usize, y: usize, x: usize| v[((b * c + ch) * h + y) * w + x];
+    let mut expected = vec![0f32; n * levels * h * w];
+    for b in 0..n {
+        for d in 0..levels {
+            for y in 0..h {
+                for x in d..w {
+                    let s: f32 = (0..c)
+                        .map(|ch| at(&l, b, ch, y, x) * at(&r, b, ch, y, x - d))
+                        .sum();
+                    expected[((b * levels + d) * h + y) * w + x] = s / c as f32;
+                }
+            }
+        }
+    }
+    assert_close(&got, &expected, 1e-6);
+}
+
+#[test]
+fn concatenation_volume_matches_the_loop_definition() {
+    let device = Device::flex();
+    let (n, c, h, w, levels) = (1, 3, 2, 7, 5);
+    let mut rng = Lcg(2);
+    let l = rng.vec(n * c * h * w);
+    let r = rng.vec(n * c * h * w);
+    let v = concatenation_volume(
+        tensor4(l.clone(), [n, c, h, w], &device),
+        tensor4(r.clone(), [n, c, h, w], &device),
+        levels,
+    );
+    assert_eq!(v.dims(), [n, 2 * c, levels, h, w]);
+    let got = values(v);
+    let at = |v: &[f32], ch: usize, y: usize, x: usize| v[(ch * h + y) * w + x];
+    for ch in 0..2 * c {
+        for d in 0..levels {
+            for y in 0..h {
+                for x in 0..w {
+                    let expected = if x < d {
+                        0.0
+                    } else if ch < c {
+                        at(&l, ch, y, x)
+                    } else {
+                        at(&r, ch - c, y, x - d)
+                    };
+                    assert_eq!(
+                        got[((ch * levels + d) * h + y) * w + x],
+                        expected,
+                        "ch {ch} d {d} y {y} x {x}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// Naive warp: linear interpolation along x at `x - d`, coordinate clamped to the border.
+fn naive_warp(img: &[f32], disp: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut out = vec![0f32; c * h * w];
+    for ch in 0..c {
+        for y in 0..h {
+            for x in 0..w {
+                let xs = (x as f32 - disp[y * w + x]).clamp(0.0, (w - 1) as f32);
+                let x0 = xs.floor() as usize;
+                let x1 = (x0 + 1).min(w - 1);
+                let t = xs - x0 as f32;
+                let row = &img[(ch * h + y) * w..][..w];
+                out[(ch * h + y) * w + x] = row[x0] * (1.0 - t) + row[x1] * t;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn warp_matches_linear_interpolation_with_border_padding() {
+    let device = Device::flex();
+    let (c, h, w) = (3, 4, 11);
+    let mut rng = Lcg(3);
+    let img = rng.vec(c * h * w);
+    // Disparities from -2 to 14: some samples leave the image on both sides.
+    let disp: Vec<f32> = rng.vec(h * w).into_iter().map(|v| 6.0 + 8.0 * v).collect();
+    let got = values(warp_right_to_left(
+        tensor4(img.clone(), [1, c, h, w], &device),
+        tensor4(disp.clone(), [1, 1, h, w], &device),
+    ));
+    assert_close(&got, &naive_warp(&img, &disp, c, h, w), 1e-5);
+}
+
+#[test]
+fn warp_gradients_match_finite_differences() {
+    let device = Device::flex().autodiff();
+    let (c, h, w) = (2, 3, 10);
+    let mut rng = Lcg(4);
+    let img = rng.vec(c * h * w);
+    // Inside the image and away from integer positions, where the warp is smooth.
+    let disp: Vec<f32> = (0..h * w)
+        .map(|i| {
+            let x = (i % w) as f32;
+            let d = 0.3 + (rng.next() * 0.5 + 0.5) * 0.4 + (i % 3) as f32;
+            d.min(x - 0.2).max(-(w as f32 - 1.0 - x) + 0.2)
+        })
+        .collect();
+    let weights = rng.vec(c * h * w);
+    let loss_of = |img: &[f32], disp: &[f32]| -> f64 {
+        naive_warp(img, disp, c, h, w)
+            .iter()
+            .zip(&weights)
+            .map(|(a, b)| f64::from(a * b))
+            .sum()
+    };
+    let img_t = tensor4(img.clone(), [1, c, h, w], &device).require_grad();
+    let disp_t = tensor4(disp.clone(), [1, 1, h, w], &device).require_grad();
+    let weights_t = tensor4(weights.clone(), [1, c, h, w], &device);
+    let loss = (warp_right_to_left(img_t.clone(), disp_t.clone()) * weights_t).sum();
+    let grads = loss.backward();
+    let g_img = values(img_t.grad(&grads).unwrap());
+    let g_disp = values(disp_t.grad(&grads).unwrap());
+    let eps = 1e-2f32;
+    for i in 0..disp.len() {
+        // Skip pixels whose sample sits at the clamped border (zero derivative there).
+        let xs = (i % w) as f32 - disp[i];
+        if xs <= eps || xs >= (w - 1) as f32 - eps || (xs - xs.round()).abs() < 2.0 * eps {
+            continue;
+        }
+        let (mut plus, mut minus) = (disp.clone(), disp.clone());
+        plus[i] += eps;
+        minus[i] -= eps;
+        let fd = (loss_of(&img, &plus) - loss_of(&img, &minus)) / (2.0 * f64::from(eps));
+        assert!(
+            (f64::from(g_disp[i]) - fd).abs() < 1e-3,
+            "disp {i}: {} vs {fd}",
+            g_disp[i]
+        );
+    }
+    for i in 0..img.len() {
+        let (mut plus, mut minus) = (img.clone(), img.clone());
+        plus[i] += eps;
+        minus[i] -= eps;
+        let fd = (loss_of(&plus, &disp) - loss_of(&minus, &disp)) / (2.0 * f64::from(eps));
+        assert!(
+            (f64::from(g_img[i]) - fd).abs() < 1e-3,
+            "img {i}: {} vs {fd}",
+            g_img[i]
+        );
+    }
+}
+
+#[test]
+fn upsampling_is_bilinear_without_corner_alignment_and_keeps_values() {
+    let device = Device::flex();
+    // One row [0, 4]: align_corners = false gives [0, 1, 3, 4] (PyTorch's default).
+    let t = tensor4(vec![0.0, 4.0], [1, 1, 1, 2], &device);
+    let up = upsample2(t);
+    assert_eq!(up.dims(), [1, 1, 2, 4]);
+    assert_close(&values(up), &[0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0], 1e-6);
+}
+
+#[test]
+fn batch_norm_normalises_with_batch_statistics_and_tracks_the_unbiased_variance() {
+    let device = Device::flex().autodiff();
+    let bn = BatchNormConfig::new(1).init(&device);
+    // Values 1, 2, 3, 6: mean 3, biased variance 3.5, unbiased 14 / 3.
+    let x = tensor4(vec![1.0, 2.0, 3.0, 6.0], [1, 1, 2, 2], &device);
+    let y = values(bn.forward(x));
+    let std = (3.5f32 + 1e-5).sqrt();
+    assert_close(&y, &[-2.0 / std, -1.0 / std, 0.0, 3.0 / std], 1e-5);
+    let mean = values(bn.running_mean.value_sync());
+    let var = values(bn.running_var.value_sync());
+    assert_close(&mean, &[0.1 * 3.0], 1e-6);
+    assert_close(&var, &[0.9 + 0.1 * 14.0 / 3.0], 1e-6);
+    // Eval mode (plain device) uses the running statistics.
+    let eval = BatchNormConfig::new(1).init(&Device::flex());
+    let y = values(eval.forward(tensor4(vec![2.0], [1, 1, 1, 1], &Device::flex())));
+    assert_close(&y, &[2.0 / (1.0f32 + 1e-5).sqrt()], 1e-6);
+}

@@ -1,0 +1,122 @@
+//! Numerical agreement with an independent PyTorch implementation
+//! (`scripts/pytorch_reference.py`), eval mode, same weights and inputs.
+//!
+//! The residual-module fixture is committed (`tests/fixtures`). The whole-network fixture
+//! is 290 MB, so it is generated on demand:
+//!
+//! ```sh
+//! python3 scripts/pytorch_reference.py --out target/pytorch-fixture
+//! cargo test -p ednet-model --test pytorch_reference -- --ignored
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::{Device, Tensor, TensorData};
+use ednet_model::blocks::residual::ResidualModule;
+use ednet_model::weights::{load_pytorch_module, load_pytorch_weights};
+use ednet_model::{EdNet, EdNetConfig};
+
+fn read_io(path: &Path) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    st.tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let values = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            (name, view.shape().to_vec(), values)
+        })
+        .collect()
+}
+
+fn get<const D: usize>(
+    io: &[(String, Vec<usize>, Vec<f32>)],
+    name: &str,
+    device: &Device,
+) -> Tensor<D> {
+    let (_, shape, values) = io
+        .iter()
+        .find(|(n, _, _)| n == name)
+        .unwrap_or_else(|| panic!("no {name}"));
+    Tensor::from_data(TensorData::new(values.clone(), shape.clone()), device)
+}
+
+fn relative_l2(ours: Tensor<4>, reference: Tensor<4>) -> f64 {
+    let a = ours
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let b = reference
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert_eq!(a.len(), b.len());
+    let num: f64 = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| f64::from(x - y).powi(2))
+        .sum();
+    let den: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+    (num / den).sqrt()
+}
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+#[test]
+fn the_residual_module_agrees_with_pytorch() {
+    let device = Device::flex();
+    let module = ResidualModule::new(1, 32, true, true, &device);
+    // The same key translation and strict checks as whole checkpoints.
+    let module = load_pytorch_module(
+        module,
+        &fixtures().join("residual_weights.safetensors"),
+        "res_submodule_1.",
+    )
+    .unwrap();
+    let io = read_io(&fixtures().join("residual_io.safetensors"));
+    let out = module.forward(
+        get(&io, "left", &device),
+        get(&io, "right", &device),
+        get(&io, "up", &device),
+        get(&io, "feature", &device),
+    );
+    let err = relative_l2(out, get(&io, "residual", &device));
+    assert!(err < 1e-5, "relative L2 error {err}");
+}
+
+#[test]
+#[ignore = "needs the 290 MB fixture of scripts/pytorch_reference.py in target/pytorch-fixture"]
+fn the_whole_network_agrees_with_pytorch_from_pth_and_safetensors() {
+    let dir = std::env::var("EDNET_PYTORCH_FIXTURE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/pytorch-fixture")
+        });
+    let device = Device::flex();
+    let io = read_io(&dir.join("io.safetensors"));
+    for file in ["weights.pth", "weights.safetensors"] {
+        let model = load_pytorch_weights(
+            EdNet::new(&EdNetConfig::default(), &device),
+            &dir.join(file),
+        )
+        .unwrap();
+        let out = model.forward_multiscale(get(&io, "left", &device), get(&io, "right", &device));
+        for (name, ours) in [
+            ("pr0", out.full),
+            ("pr1", out.half),
+            ("pr2", out.quarter),
+            ("pr3", out.eighth),
+        ] {
+            let err = relative_l2(ours, get(&io, name, &device));
+            println!("{file} {name}: relative L2 error {err:.3e}");
+            assert!(err < 1e-4, "{file} {name}: relative L2 error {err}");
+        }
+    }
+}
