@@ -262,7 +262,20 @@ def main():
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--block", choices=["network", "residual"], default="network")
+    ap.add_argument("--verify-export", action="store_true",
+                    help="load OUT/exported.safetensors (written by the Rust test) strictly and compare outputs")
     args = ap.parse_args()
+    if args.verify_export:
+        from safetensors.torch import load_file
+        m = EDNet(args.variant).eval()
+        m.load_state_dict(load_file(os.path.join(args.out, "exported.safetensors")), strict=True)
+        io = load_file(os.path.join(args.out, "io.safetensors"))
+        with torch.no_grad():
+            pr0 = m(io["left"], io["right"])[0]
+        err = ((pr0 - io["pr0"]).norm() / io["pr0"].norm()).item()
+        print(f"exported weights load strictly into PyTorch; pr0 relative L2 error {err:.3e}")
+        assert err < 1e-6
+        return
     os.makedirs(args.out, exist_ok=True)
     torch.set_num_threads(2)
     gen = torch.Generator().manual_seed(args.seed)

@@ -7,6 +7,7 @@
 //! ```sh
 //! python3 scripts/pytorch_reference.py --out target/pytorch-fixture
 //! cargo test -p ednet-model --test pytorch_reference -- --ignored
+//! python3 scripts/pytorch_reference.py --out target/pytorch-fixture --verify-export
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -117,6 +118,10 @@ fn the_whole_network_agrees_with_pytorch_from_pth_and_safetensors() {
             let err = relative_l2(ours, get(&io, name, &device));
             println!("{file} {name}: relative L2 error {err:.3e}");
             assert!(err < 1e-4, "{file} {name}: relative L2 error {err}");
+        }
+        if file == "weights.pth" {
+            // For `scripts/pytorch_reference.py --verify-export`: PyTorch loads this strictly.
+            ednet_model::weights::save_pytorch_safetensors(&model, &dir.join("exported.safetensors")).unwrap();
         }
     }
 }
