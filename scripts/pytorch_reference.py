@@ -302,7 +302,10 @@ def main():
     with torch.no_grad():
         pr0, pr1, pr2, pr3 = m(left, right)
     state = {k: v.contiguous() for k, v in m.state_dict().items()}
-    torch.save({"state_dict": {"module." + k: v for k, v in state.items()}, "epoch": 0},
+    # Nested and DataParallel-prefixed as real training scripts save it, with siblings.
+    optimizer_like = {"state": {0: {"exp_avg": torch.zeros(3)}}, "param_groups": [{"lr": 1e-3}]}
+    torch.save({"state_dict": {"module." + k: v for k, v in state.items()}, "epoch": 7,
+                "optimizer": optimizer_like},
                os.path.join(args.out, "weights.pth"))
     save_file(state, os.path.join(args.out, "weights.safetensors"))
     save_file({"left": left, "right": right, "pr0": pr0, "pr1": pr1, "pr2": pr2, "pr3": pr3},

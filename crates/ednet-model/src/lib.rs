@@ -11,6 +11,7 @@
 pub mod backend;
 pub mod blocks;
 pub mod config;
+pub mod inference;
 pub mod model;
 pub mod summary;
 pub mod weights;

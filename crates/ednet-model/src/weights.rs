@@ -135,11 +135,28 @@ pub fn pytorch_to_burn_key(key: &str) -> String {
     apply_rules(&PYTORCH_TO_BURN, key)
 }
 
-/// Strips the wrappers real checkpoints carry: a `state_dict.` nesting level and the
+/// Nesting levels under which training scripts store the state dict next to other entries
+/// (optimizer state, epoch, ...).
+const STATE_DICT_NESTINGS: [&str; 2] = ["state_dict.", "model_state_dict."];
+
+/// Keeps the network's tensors of a file and strips the wrappers real checkpoints carry: a
+/// `state_dict` nesting level (whose siblings, such as optimizer state, are ignored) and the
 /// `module.` prefix of `DataParallel`.
-fn strip_wrappers(key: &str) -> &str {
-    let key = key.strip_prefix("state_dict.").unwrap_or(key);
-    key.strip_prefix("module.").unwrap_or(key)
+fn strip_wrappers(keys: impl Iterator<Item = String>) -> Vec<(String, String)> {
+    let keys: Vec<String> = keys.collect();
+    let nesting = STATE_DICT_NESTINGS
+        .into_iter()
+        .find(|n| keys.iter().any(|k| k.starts_with(n)));
+    keys.into_iter()
+        .filter_map(|key| {
+            let inner = match nesting {
+                Some(n) => key.strip_prefix(n)?.to_string(),
+                None => key.clone(),
+            };
+            let inner = inner.strip_prefix("module.").unwrap_or(&inner).to_string();
+            Some((key, inner))
+        })
+        .collect()
 }
 
 /// The file formats weights can be read from.
@@ -189,12 +206,13 @@ fn read_tensors(path: &Path) -> Result<BTreeMap<String, burn_pack::Tensor>, Weig
                 .clone()
         }
     };
-    Ok(raw
+    let mut raw = raw;
+    Ok(strip_wrappers(raw.keys().cloned())
         .into_iter()
-        .map(|(key, mut tensor)| {
-            let key = strip_wrappers(&key).to_string();
+        .filter_map(|(original, key)| {
+            let mut tensor = raw.remove(&original)?;
             tensor.name = key.clone();
-            (key, tensor)
+            Some((key, tensor))
         })
         .collect())
 }
@@ -328,4 +346,23 @@ pub fn save_pytorch_safetensors(model: &EdNet, path: &Path) -> Result<(), Weight
         let _ = std::fs::remove_file(&tmp);
         write_err(e.to_string())
     })
+}
+
+/// The file name of the network's weights inside a checkpoint directory of ours.
+pub const CHECKPOINT_WEIGHTS_FILE: &str = "model.safetensors";
+
+/// Loads weights from a PyTorch file (`.pth` / `.pt`), a `.safetensors` file in the public
+/// layout, or a checkpoint directory of ours (its `model.safetensors`).
+pub fn load_weights(model: EdNet, path: &Path) -> Result<EdNet, WeightsError> {
+    if path.is_dir() {
+        let inner = path.join(CHECKPOINT_WEIGHTS_FILE);
+        if !inner.is_file() {
+            return Err(WeightsError::Read {
+                path: path.to_path_buf(),
+                reason: format!("a checkpoint directory must contain {CHECKPOINT_WEIGHTS_FILE}"),
+            });
+        }
+        return load_pytorch_weights(model, &inner);
+    }
+    load_pytorch_weights(model, path)
 }

@@ -121,7 +121,11 @@ fn the_whole_network_agrees_with_pytorch_from_pth_and_safetensors() {
         }
         if file == "weights.pth" {
             // For `scripts/pytorch_reference.py --verify-export`: PyTorch loads this strictly.
-            ednet_model::weights::save_pytorch_safetensors(&model, &dir.join("exported.safetensors")).unwrap();
+            ednet_model::weights::save_pytorch_safetensors(
+                &model,
+                &dir.join("exported.safetensors"),
+            )
+            .unwrap();
         }
     }
 }

@@ -5,17 +5,27 @@ use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::summary::tensors;
-use ednet_model::weights::{WeightsError, burn_to_pytorch_key, load_pytorch_weights, pytorch_to_burn_key, save_pytorch_safetensors};
+use ednet_model::weights::{
+    WeightsError, burn_to_pytorch_key, load_pytorch_weights, pytorch_to_burn_key,
+    save_pytorch_safetensors,
+};
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
 /// The public implementation's state-dict layout, as listed in the spec.
 fn reference_keys() -> BTreeMap<String, Vec<usize>> {
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pytorch-keys-ednet-f.txt")).unwrap();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pytorch-keys-ednet-f.txt"),
+    )
+    .unwrap();
     text.lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
             let (key, shape) = l.split_once(' ').unwrap();
-            let shape = if shape == "scalar" { vec![] } else { shape.split('x').map(|d| d.parse().unwrap()).collect() };
+            let shape = if shape == "scalar" {
+                vec![]
+            } else {
+                shape.split('x').map(|d| d.parse().unwrap()).collect()
+            };
             (key.to_string(), shape)
         })
         .collect()
@@ -28,12 +38,19 @@ fn every_tensor_maps_to_the_public_key_with_its_shape_and_back() {
         .into_iter()
         .map(|t| {
             let key = burn_to_pytorch_key(&t.path);
-            assert_eq!(pytorch_to_burn_key(&key), t.path, "round trip of {}", t.path);
+            assert_eq!(
+                pytorch_to_burn_key(&key),
+                t.path,
+                "round trip of {}",
+                t.path
+            );
             (key, t.shape)
         })
         .collect();
-    let reference: BTreeMap<String, Vec<usize>> =
-        reference_keys().into_iter().filter(|(k, _)| !k.ends_with("num_batches_tracked")).collect();
+    let reference: BTreeMap<String, Vec<usize>> = reference_keys()
+        .into_iter()
+        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+        .collect();
     // 400 keys, 56 of them BN num_batches_tracked counters.
     assert_eq!(reference.len(), 344);
     assert_eq!(ours, reference);
@@ -41,8 +58,12 @@ fn every_tensor_maps_to_the_public_key_with_its_shape_and_back() {
 
 fn small_input(device: &Device) -> (Tensor<4>, Tensor<4>) {
     let n: usize = 3 * 64 * 128;
-    let left: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
-    let right: Vec<f32> = (0..n).map(|i| ((i * 104729) % 1000) as f32 / 500.0 - 1.0).collect();
+    let left: Vec<f32> = (0..n)
+        .map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
+    let right: Vec<f32> = (0..n)
+        .map(|i| ((i * 104729) % 1000) as f32 / 500.0 - 1.0)
+        .collect();
     (
         Tensor::from_data(TensorData::new(left, [1, 3, 64, 128]), device),
         Tensor::from_data(TensorData::new(right, [1, 3, 64, 128]), device),
@@ -79,17 +100,38 @@ fn a_checkpoint_of_another_variant_is_refused_with_the_offending_keys() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("f.safetensors");
     save_pytorch_safetensors(&EdNet::new(&EdNetConfig::default(), &device), &path).unwrap();
-    let err = load_pytorch_weights(EdNet::new(&EdNetConfig::with_variant(Variant::Ns), &device), &path).unwrap_err();
+    let err = load_pytorch_weights(
+        EdNet::new(&EdNetConfig::with_variant(Variant::Ns), &device),
+        &path,
+    )
+    .unwrap_err();
     let msg = err.to_string();
     assert!(matches!(err, WeightsError::Mismatch { .. }));
     assert!(msg.contains("f.safetensors"), "{msg}");
-    assert!(msg.contains("unexpected: conv_compress.conv1.weight"), "{msg}");
-    assert!(msg.contains("wrong shape: conv3_1.conv1.weight is [256, 80, 3, 3], expected [256, 56, 3, 3]"), "{msg}");
+    assert!(
+        msg.contains("unexpected: conv_compress.conv1.weight"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains(
+            "wrong shape: conv3_1.conv1.weight is [256, 80, 3, 3], expected [256, 56, 3, 3]"
+        ),
+        "{msg}"
+    );
     // The other way round: keys missing from the file.
     let ns_path = dir.path().join("ns.safetensors");
-    save_pytorch_safetensors(&EdNet::new(&EdNetConfig::with_variant(Variant::Ns), &device), &ns_path).unwrap();
-    let msg = load_pytorch_weights(EdNet::new(&EdNetConfig::default(), &device), &ns_path).unwrap_err().to_string();
-    assert!(msg.contains("missing: conv3d.0.0.weight (expected shape [32, 64, 3, 3, 3])"), "{msg}");
+    save_pytorch_safetensors(
+        &EdNet::new(&EdNetConfig::with_variant(Variant::Ns), &device),
+        &ns_path,
+    )
+    .unwrap();
+    let msg = load_pytorch_weights(EdNet::new(&EdNetConfig::default(), &device), &ns_path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.contains("missing: conv3d.0.0.weight (expected shape [32, 64, 3, 3, 3])"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -98,8 +140,17 @@ fn unreadable_files_are_errors_naming_them() {
     let dir = tempfile::tempdir().unwrap();
     let garbage = dir.path().join("garbage.pth");
     std::fs::write(&garbage, b"not a pickle").unwrap();
-    for path in [garbage, dir.path().join("absent.safetensors"), dir.path().join("weights.bin")] {
-        let msg = load_pytorch_weights(EdNet::new(&EdNetConfig::default(), &device), &path).unwrap_err().to_string();
-        assert!(msg.contains(path.file_name().unwrap().to_str().unwrap()), "{msg}");
+    for path in [
+        garbage,
+        dir.path().join("absent.safetensors"),
+        dir.path().join("weights.bin"),
+    ] {
+        let msg = load_pytorch_weights(EdNet::new(&EdNetConfig::default(), &device), &path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains(path.file_name().unwrap().to_str().unwrap()),
+            "{msg}"
+        );
     }
 }

@@ -1,0 +1,189 @@
+//! `ednet-infer` as a user runs it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use burn::tensor::Device;
+use ednet_data::disparity::read_disparity;
+use ednet_data::image_io::{RgbImage, read_rgb, write_rgb_png};
+use ednet_data::synth::render_pair;
+use ednet_model::weights::save_pytorch_safetensors;
+use ednet_model::{EdNet, EdNetConfig};
+
+fn infer(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ednet-infer"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn setup(dir: &Path, height: usize, width: usize) -> (String, String, String) {
+    let weights = dir.join("weights.safetensors");
+    save_pytorch_safetensors(
+        &EdNet::new(&EdNetConfig::default(), &Device::flex()),
+        &weights,
+    )
+    .unwrap();
+    let pair = render_pair(5, width, height);
+    let (l, r) = (dir.join("left.png"), dir.join("right.png"));
+    write_rgb_png(&l, &pair.left).unwrap();
+    write_rgb_png(&r, &pair.right).unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    (s(&weights), s(&l), s(&r))
+}
+
+#[test]
+fn writes_pfm_kitti_png_and_colour_png_at_the_input_size() {
+    let dir = tempfile::tempdir().unwrap();
+    // 70 x 130 is not a multiple of 64: the pair is padded to 128 x 192 and cropped back.
+    let (weights, left, right) = setup(dir.path(), 70, 130);
+    let prefix = dir.path().join("out/pred");
+    let o = infer(&[
+        "--weights",
+        &weights,
+        "--left",
+        &left,
+        "--right",
+        &right,
+        "--out",
+        prefix.to_str().unwrap(),
+        "--threads",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let pfm = read_disparity(dir.path().join("out/pred.pfm")).unwrap();
+    assert_eq!((pfm.width, pfm.height), (130, 70));
+    assert!(pfm.data.iter().all(|d| d.is_finite() && *d >= 0.0));
+    let png = read_disparity(dir.path().join("out/pred.png")).unwrap();
+    assert_eq!((png.width, png.height), (130, 70));
+    for (a, b) in png.data.iter().zip(&pfm.data) {
+        assert!((a - b.max(1.0 / 256.0)).abs() <= 1.0 / 256.0 + 1e-6);
+    }
+    let color = read_rgb(dir.path().join("out/pred-color.png")).unwrap();
+    assert_eq!((color.width, color.height), (130, 70));
+}
+
+#[test]
+fn bad_input_gives_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let (weights, left, right) = setup(dir.path(), 64, 64);
+    let small = dir.path().join("small.png");
+    write_rgb_png(
+        &small,
+        &RgbImage {
+            width: 32,
+            height: 32,
+            data: vec![0; 32 * 32 * 3],
+        },
+    )
+    .unwrap();
+    let out = dir.path().join("o");
+    let out = out.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec![
+                "--weights",
+                &weights,
+                "--left",
+                &left,
+                "--right",
+                small.to_str().unwrap(),
+                "--out",
+                out,
+            ],
+            "must have one size",
+        ),
+        (
+            vec![
+                "--weights",
+                "nope.safetensors",
+                "--left",
+                &left,
+                "--right",
+                &right,
+                "--out",
+                out,
+            ],
+            "nope.safetensors",
+        ),
+        (
+            vec![
+                "--weights",
+                &weights,
+                "--left",
+                "missing.png",
+                "--right",
+                &right,
+                "--out",
+                out,
+            ],
+            "missing.png",
+        ),
+        (
+            vec![
+                "--weights",
+                &weights,
+                "--left",
+                &left,
+                "--right",
+                &right,
+                "--out",
+                out,
+                "--backend",
+                "tpu",
+            ],
+            "unknown backend",
+        ),
+        (
+            vec![
+                "--weights",
+                &weights,
+                "--left",
+                &left,
+                "--right",
+                &right,
+                "--out",
+                out,
+                "--variant",
+                "NS",
+            ],
+            "unexpected: conv_compress",
+        ),
+        (
+            vec![
+                "--weights",
+                &weights,
+                "--left",
+                &left,
+                "--right",
+                &right,
+                "--out",
+                out,
+                "--max-disp",
+                "100",
+            ],
+            "multiple of 8",
+        ),
+    ];
+    for (args, expected) in cases {
+        let o = infer(&args);
+        assert!(!o.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(expected), "{args:?}: {err}");
+    }
+    if !cfg!(feature = "wgpu") {
+        let o = infer(&[
+            "--weights",
+            &weights,
+            "--left",
+            &left,
+            "--right",
+            &right,
+            "--out",
+            out,
+            "--backend",
+            "wgpu",
+        ]);
+        assert!(String::from_utf8_lossy(&o.stderr).contains("not compiled"));
+    }
+}
