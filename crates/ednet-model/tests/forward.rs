@@ -40,7 +40,7 @@ fn every_variant_has_the_right_output_shapes_at_64x128() {
 }
 
 #[test]
-#[ignore = "large inputs (about a minute on 2 cores): cargo test -p ednet-model --release --test forward -- --ignored"]
+#[ignore = "large inputs (about two minutes on 2 cores): cargo test -p ednet-model --test forward -- --ignored"]
 fn every_variant_has_the_right_output_shapes_at_320x640_and_384x1280() {
     for variant in Variant::ALL {
         check_shapes(variant, 320, 640);

@@ -39,8 +39,7 @@ pub fn conv2d(
 /// A ConvTranspose2d (weight `[in, out, k, k]`, as PyTorch stores it) with Kaiming-normal
 /// weights (PyTorch's fan-in of a transposed weight: `out * k * k`) and optional zero bias.
 pub fn conv_transpose2d(
-    in_channels: usize,
-    out_channels: usize,
+    [in_channels, out_channels]: [usize; 2],
     kernel: usize,
     stride: usize,
     padding: usize,
@@ -99,7 +98,7 @@ impl UpConv {
     /// A x2 upsampling layer.
     pub fn new(in_channels: usize, out_channels: usize, device: &Device) -> Self {
         UpConv {
-            conv: conv_transpose2d(in_channels, out_channels, 4, 2, 1, 0, false, device),
+            conv: conv_transpose2d([in_channels, out_channels], 4, 2, 1, 0, false, device),
         }
     }
 
@@ -112,7 +111,7 @@ impl UpConv {
 /// `iconv(in, out)`: ConvTranspose2d(k3, s1, p1, bias), a 3x3 "same" layer kept transposed
 /// so that PyTorch weights load unchanged.
 pub fn iconv(in_channels: usize, out_channels: usize, device: &Device) -> ConvTranspose2d {
-    conv_transpose2d(in_channels, out_channels, 3, 1, 1, 0, true, device)
+    conv_transpose2d([in_channels, out_channels], 3, 1, 1, 0, true, device)
 }
 
 /// A no-bias Conv2d followed by BN (the `convK.0` / `convK.1` pairs of the hourglass and
@@ -159,7 +158,7 @@ impl ConvTransposeBn {
     /// A x2 upsampling 3x3 transposed convolution, then BN.
     pub fn new(in_channels: usize, out_channels: usize, device: &Device) -> Self {
         ConvTransposeBn {
-            conv: conv_transpose2d(in_channels, out_channels, 3, 2, 1, 1, false, device),
+            conv: conv_transpose2d([in_channels, out_channels], 3, 2, 1, 1, false, device),
             bn: BatchNormConfig::new(out_channels).init(device),
         }
     }
