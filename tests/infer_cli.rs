@@ -67,9 +67,9 @@ fn writes_pfm_kitti_png_and_colour_png_at_the_input_size() {
 fn bad_input_gives_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let (weights, left, right) = setup(dir.path(), 64, 64);
-    let small = dir.path().join("small.png");
+    let small_path = dir.path().join("small.png");
     write_rgb_png(
-        &small,
+        &small_path,
         &RgbImage {
             width: 32,
             height: 32,
@@ -79,111 +79,47 @@ fn bad_input_gives_clear_errors() {
     .unwrap();
     let out = dir.path().join("o");
     let out = out.to_str().unwrap();
-    let cases: Vec<(Vec<&str>, &str)> = vec![
+    let small = small_path.to_str().unwrap();
+    // The valid command line with some arguments replaced or added.
+    let with = |changes: &[(&str, &str)]| -> Vec<String> {
+        let mut args: Vec<(String, String)> = [
+            ("--weights", weights.as_str()),
+            ("--left", &left),
+            ("--right", &right),
+            ("--out", out),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        for (key, value) in changes {
+            match args.iter_mut().find(|(k, _)| k == key) {
+                Some(entry) => entry.1 = value.to_string(),
+                None => args.push((key.to_string(), value.to_string())),
+            }
+        }
+        args.into_iter().flat_map(|(k, v)| [k, v]).collect()
+    };
+    let cases = vec![
+        (with(&[("--right", small)]), "must have one size"),
         (
-            vec![
-                "--weights",
-                &weights,
-                "--left",
-                &left,
-                "--right",
-                small.to_str().unwrap(),
-                "--out",
-                out,
-            ],
-            "must have one size",
-        ),
-        (
-            vec![
-                "--weights",
-                "nope.safetensors",
-                "--left",
-                &left,
-                "--right",
-                &right,
-                "--out",
-                out,
-            ],
+            with(&[("--weights", "nope.safetensors")]),
             "nope.safetensors",
         ),
-        (
-            vec![
-                "--weights",
-                &weights,
-                "--left",
-                "missing.png",
-                "--right",
-                &right,
-                "--out",
-                out,
-            ],
-            "missing.png",
-        ),
-        (
-            vec![
-                "--weights",
-                &weights,
-                "--left",
-                &left,
-                "--right",
-                &right,
-                "--out",
-                out,
-                "--backend",
-                "tpu",
-            ],
-            "unknown backend",
-        ),
-        (
-            vec![
-                "--weights",
-                &weights,
-                "--left",
-                &left,
-                "--right",
-                &right,
-                "--out",
-                out,
-                "--variant",
-                "NS",
-            ],
-            "unexpected: conv_compress",
-        ),
-        (
-            vec![
-                "--weights",
-                &weights,
-                "--left",
-                &left,
-                "--right",
-                &right,
-                "--out",
-                out,
-                "--max-disp",
-                "100",
-            ],
-            "multiple of 8",
-        ),
+        (with(&[("--left", "missing.png")]), "missing.png"),
+        (with(&[("--backend", "tpu")]), "unknown backend"),
+        (with(&[("--variant", "NS")]), "unexpected: conv_compress"),
+        (with(&[("--max-disp", "100")]), "multiple of 8"),
     ];
     for (args, expected) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
         let o = infer(&args);
         assert!(!o.status.success(), "{args:?} succeeded");
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(expected), "{args:?}: {err}");
     }
     if !cfg!(feature = "wgpu") {
-        let o = infer(&[
-            "--weights",
-            &weights,
-            "--left",
-            &left,
-            "--right",
-            &right,
-            "--out",
-            out,
-            "--backend",
-            "wgpu",
-        ]);
+        let args = with(&[("--backend", "wgpu")]);
+        let o = infer(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(String::from_utf8_lossy(&o.stderr).contains("not compiled"));
     }
 }

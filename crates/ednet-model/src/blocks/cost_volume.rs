@@ -11,8 +11,9 @@ use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};
 
-/// `x` shifted right by `d` columns, zero-filled on the left (`out[.., x] = x[.., x - d]`).
-fn shift_right(t: Tensor<4>, d: usize) -> Tensor<4> {
+/// Zeros in columns `x < d`, and in columns `x >= d` the `w - d` columns of `t` that start
+/// at column `from` (`from = 0`: shift right by `d`; `from = d`: keep in place).
+fn zero_fill_left(t: Tensor<4>, d: usize, from: usize) -> Tensor<4> {
     if d == 0 {
         return t;
     }
@@ -21,20 +22,17 @@ fn shift_right(t: Tensor<4>, d: usize) -> Tensor<4> {
     if d >= w {
         return zeros;
     }
-    Tensor::cat(vec![zeros, t.narrow(3, 0, w - d)], 3)
+    Tensor::cat(vec![zeros, t.narrow(3, from, w - d)], 3)
 }
 
-/// Columns `x < d` set to zero.
+/// `out[.., x] = t[.., x - d]` for `x >= d`, 0 for `x < d`.
+fn shift_right(t: Tensor<4>, d: usize) -> Tensor<4> {
+    zero_fill_left(t, d, 0)
+}
+
+/// `t` with columns `x < d` set to zero.
 fn zero_left_columns(t: Tensor<4>, d: usize) -> Tensor<4> {
-    if d == 0 {
-        return t;
-    }
-    let [n, c, h, w] = t.dims();
-    let zeros = Tensor::zeros([n, c, h, d.min(w)], &t.device());
-    if d >= w {
-        return zeros;
-    }
-    Tensor::cat(vec![zeros, t.narrow(3, d, w - d)], 3)
+    zero_fill_left(t, d, d)
 }
 
 /// Correlation volume: `corr[n, d, y, x] = mean_c(left[n, c, y, x] * right[n, c, y, x - d])`
