@@ -35,16 +35,27 @@ pub struct SizeMismatch {
 
 impl ErrorCounts {
     /// The counts of one prediction against its ground truth (same size, row-major).
-    pub fn of_image(prediction: &[f32], ground_truth: &[f32], max_disp: f32) -> Result<Self, SizeMismatch> {
+    pub fn of_image(
+        prediction: &[f32],
+        ground_truth: &[f32],
+        max_disp: f32,
+    ) -> Result<Self, SizeMismatch> {
         if prediction.len() != ground_truth.len() {
-            return Err(SizeMismatch { prediction: prediction.len(), ground_truth: ground_truth.len() });
+            return Err(SizeMismatch {
+                prediction: prediction.len(),
+                ground_truth: ground_truth.len(),
+            });
         }
         let mut counts = ErrorCounts::default();
         for (&d, &gt) in prediction.iter().zip(ground_truth) {
             if !is_valid_disparity(gt, max_disp) {
                 continue;
             }
-            let e = if d.is_finite() { f64::from((d - gt).abs()) } else { f64::INFINITY };
+            let e = if d.is_finite() {
+                f64::from((d - gt).abs())
+            } else {
+                f64::INFINITY
+            };
             counts.pixels += 1;
             counts.error_sum += e;
             for (n, over) in counts.over.iter_mut().enumerate() {
@@ -116,7 +127,13 @@ pub struct MetricsAccumulator {
 
 impl MetricsAccumulator {
     /// Adds one image.
-    pub fn add_image(&mut self, name: &str, prediction: &[f32], ground_truth: &[f32], max_disp: f32) -> Result<(), SizeMismatch> {
+    pub fn add_image(
+        &mut self,
+        name: &str,
+        prediction: &[f32],
+        ground_truth: &[f32],
+        max_disp: f32,
+    ) -> Result<(), SizeMismatch> {
         let counts = ErrorCounts::of_image(prediction, ground_truth, max_disp)?;
         self.total.add(&counts);
         self.per_image.push((name.to_string(), counts));
@@ -130,7 +147,10 @@ impl MetricsAccumulator {
 
     /// Metrics of each image, in the order added.
     pub fn per_image(&self) -> Vec<(String, Metrics)> {
-        self.per_image.iter().map(|(n, c)| (n.clone(), c.metrics())).collect()
+        self.per_image
+            .iter()
+            .map(|(n, c)| (n.clone(), c.metrics()))
+            .collect()
     }
 
     /// Number of images added.
@@ -162,22 +182,31 @@ mod tests {
     #[test]
     fn the_five_percent_rule_at_its_boundary() {
         // gt 100: the D1 threshold is max(3, 5) = 5 px; an error of exactly 5 is not an outlier.
-        let d1 = |pred: f32, gt: f32| ErrorCounts::of_image(&[pred], &[gt], 192.0).unwrap().d1_outliers;
+        let d1 = |pred: f32, gt: f32| {
+            ErrorCounts::of_image(&[pred], &[gt], 192.0)
+                .unwrap()
+                .d1_outliers
+        };
         assert_eq!(d1(105.0, 100.0), 0);
         assert_eq!(d1(105.01, 100.0), 1);
         // gt 40: 5 % is 2 px, so the 3 px rule decides; exactly 3 is not an outlier.
         assert_eq!(d1(43.0, 40.0), 0);
         assert_eq!(d1(43.01, 40.0), 1);
         // > 3px is strict too.
-        assert_eq!(ErrorCounts::of_image(&[13.0], &[10.0], 192.0).unwrap().over[2], 0);
+        assert_eq!(
+            ErrorCounts::of_image(&[13.0], &[10.0], 192.0).unwrap().over[2],
+            0
+        );
     }
 
     #[test]
     fn pooled_is_not_the_mean_of_per_image_values() {
         let mut acc = MetricsAccumulator::default();
         // Image a: one valid pixel with error 4. Image b: three valid pixels with error 0.
-        acc.add_image("a", &[14.0, 0.0], &[10.0, 0.0], 192.0).unwrap();
-        acc.add_image("b", &[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0], 192.0).unwrap();
+        acc.add_image("a", &[14.0, 0.0], &[10.0, 0.0], 192.0)
+            .unwrap();
+        acc.add_image("b", &[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0], 192.0)
+            .unwrap();
         let pooled = acc.pooled();
         assert_eq!(pooled.pixels, 4);
         assert_eq!(pooled.epe, Some(1.0));
@@ -192,9 +221,13 @@ mod tests {
 
     #[test]
     fn no_valid_pixel_and_non_finite_predictions() {
-        let m = ErrorCounts::of_image(&[1.0], &[0.0], 192.0).unwrap().metrics();
+        let m = ErrorCounts::of_image(&[1.0], &[0.0], 192.0)
+            .unwrap()
+            .metrics();
         assert_eq!((m.pixels, m.epe, m.d1_all), (0, None, None));
-        let m = ErrorCounts::of_image(&[f32::NAN, 5.0], &[5.0, 5.0], 192.0).unwrap().metrics();
+        let m = ErrorCounts::of_image(&[f32::NAN, 5.0], &[5.0, 5.0], 192.0)
+            .unwrap()
+            .metrics();
         assert_eq!(m.epe, Some(f64::INFINITY));
         assert_eq!(m.bad1, Some(50.0));
         assert!(ErrorCounts::of_image(&[1.0], &[1.0, 2.0], 192.0).is_err());
