@@ -101,6 +101,15 @@ pub struct EdNet {
     pub use_correlation: bool,
 }
 
+/// Forces every lazily initialised parameter to take its value.
+struct Materialise;
+
+impl burn::module::ModuleVisitor for Materialise {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let _ = param.val();
+    }
+}
+
 /// What the encoder computes for one view.
 struct Features {
     conv1: Tensor<4>,
@@ -177,6 +186,16 @@ impl EdNet {
             levels: config.levels(),
             use_correlation: v.correlation(),
         }
+    }
+
+    /// A network initialised from `seed`: the same seed gives the same weights on the same
+    /// backend. Parameters are materialised in module order right away, so the values do not
+    /// depend on what the caller does first.
+    pub fn new_seeded(config: &EdNetConfig, device: &Device, seed: u64) -> Self {
+        device.seed(seed);
+        let model = Self::new(config, device);
+        model.visit(&mut Materialise);
+        model
     }
 
     fn encode(&self, image: Tensor<4>) -> Features {
