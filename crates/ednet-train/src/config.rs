@@ -1,0 +1,323 @@
+//! The training configuration file (TOML). Every key has a default matching the paper's
+//! Scene Flow recipe; unknown keys are refused with their name and line.
+
+use std::path::{Path, PathBuf};
+
+use ednet_data::dataset::{DatasetSpec, Split};
+use ednet_model::EdNetConfig;
+use ednet_model::backend::BackendKind;
+use serde::{Deserialize, Serialize};
+
+use crate::schedule::Schedule;
+
+/// Why a configuration cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (with line, column and key).
+        message: String,
+    },
+    /// A `--set` override is malformed.
+    #[error("--set {0}: expected section.key=value")]
+    Override(String),
+    /// A value is out of range.
+    #[error("{path}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, naming the key.
+        message: String,
+    },
+}
+
+/// `[train]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSection {
+    /// Epochs to train (default 70).
+    pub epochs: usize,
+    /// Batch size (default 8).
+    pub batch_size: usize,
+    /// Random crop `[height, width]` (default `[320, 640]`).
+    pub crop: [usize; 2],
+    /// Seed of initialisation, shuffling and crops (default 0).
+    pub seed: u64,
+    /// Loader worker threads (default 2).
+    pub workers: usize,
+    /// Loss weights of the full, 1/2, 1/4, 1/8 outputs (default 1.0, 0.8, 0.8, 0.6).
+    pub loss_weights: [f64; 4],
+    /// Backend (default `flex`).
+    pub backend: BackendKind,
+    /// CPU threads for the backend (0 = all cores; default 0).
+    pub threads: usize,
+}
+
+impl Default for TrainSection {
+    fn default() -> Self {
+        TrainSection {
+            epochs: 70,
+            batch_size: 8,
+            crop: [320, 640],
+            seed: 0,
+            workers: 2,
+            loss_weights: crate::loss::SCENEFLOW_WEIGHTS,
+            backend: BackendKind::Flex,
+            threads: 0,
+        }
+    }
+}
+
+/// `[optimizer]`: Adam.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimizerSection {
+    /// Adam beta1 (default 0.9).
+    pub beta1: f32,
+    /// Adam beta2 (default 0.999).
+    pub beta2: f32,
+}
+
+impl Default for OptimizerSection {
+    fn default() -> Self {
+        OptimizerSection {
+            beta1: 0.9,
+            beta2: 0.999,
+        }
+    }
+}
+
+/// `[validation]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidationSection {
+    /// Validate every N epochs (0 = never; default 1).
+    pub every_epochs: usize,
+    /// Also validate the untrained network before the first step (default false).
+    pub at_start: bool,
+    /// Split to validate on (default `val`: FlyingThings3D TEST for Scene Flow).
+    pub split: Split,
+    /// Validate on at most this many images (0 = all; default 0).
+    pub max_images: usize,
+}
+
+impl Default for ValidationSection {
+    fn default() -> Self {
+        ValidationSection {
+            every_epochs: 1,
+            at_start: false,
+            split: Split::Val,
+            max_images: 0,
+        }
+    }
+}
+
+/// A whole training configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// `[dataset]`: which dataset (paths relative to the config file).
+    pub dataset: DatasetSpec,
+    /// `[model]`: variant, max_disp, error_maps_at.
+    #[serde(default)]
+    pub model: EdNetConfig,
+    /// `[train]`.
+    #[serde(default)]
+    pub train: TrainSection,
+    /// `[optimizer]`.
+    #[serde(default)]
+    pub optimizer: OptimizerSection,
+    /// `[schedule]` (default: 1e-3 halved at epochs 20, 30, 40, 50, 60).
+    #[serde(default = "Schedule::sceneflow")]
+    pub schedule: Schedule,
+    /// `[validation]`.
+    #[serde(default)]
+    pub validation: ValidationSection,
+}
+
+/// Applies `section.key=value` overrides to a TOML document. The value is parsed as TOML
+/// (a number, a boolean, an array) and taken as a string when that fails.
+fn apply_override(doc: &mut toml::Table, assignment: &str) -> Result<(), ConfigError> {
+    let (path, raw) = assignment
+        .split_once('=')
+        .ok_or_else(|| ConfigError::Override(assignment.into()))?;
+    let keys: Vec<&str> = path.trim().split('.').collect();
+    if keys.iter().any(|k| k.is_empty()) {
+        return Err(ConfigError::Override(assignment.into()));
+    }
+    let value: toml::Value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.trim().to_string()));
+    let mut table = doc;
+    for key in &keys[..keys.len() - 1] {
+        table = table
+            .entry(key.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+            .as_table_mut()
+            .ok_or_else(|| ConfigError::Override(assignment.into()))?;
+    }
+    table.insert(keys[keys.len() - 1].to_string(), value);
+    Ok(())
+}
+
+impl TrainConfig {
+    /// Parses TOML text (`path` names it in errors); relative dataset paths are resolved
+    /// against `base`.
+    pub fn parse(
+        text: &str,
+        path: &Path,
+        base: &Path,
+        overrides: &[String],
+    ) -> Result<Self, ConfigError> {
+        let parse_err = |message: String| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message,
+        };
+        let config: TrainConfig = if overrides.is_empty() {
+            // Parse the text itself so that errors point at its lines.
+            toml::from_str(text).map_err(|e| parse_err(e.to_string()))?
+        } else {
+            let mut doc: toml::Table =
+                toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+            for o in overrides {
+                apply_override(&mut doc, o)?;
+            }
+            doc.try_into()
+                .map_err(|e: toml::de::Error| parse_err(e.to_string()))?
+        };
+        let mut config = config;
+        config.dataset = config.dataset.resolved_against(base);
+        config.validate().map_err(|message| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            message,
+        })?;
+        Ok(config)
+    }
+
+    /// Reads a config file.
+    pub fn load(path: &Path, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::parse(&text, path, base, overrides)
+    }
+
+    /// Range checks, naming the key.
+    pub fn validate(&self) -> Result<(), String> {
+        self.model.validate()?;
+        self.schedule.validate()?;
+        let t = &self.train;
+        if t.batch_size == 0 {
+            return Err("train.batch_size must be at least 1".into());
+        }
+        if t.crop.iter().any(|&c| c == 0 || !c.is_multiple_of(64)) {
+            return Err(format!(
+                "train.crop = {:?} must be positive multiples of 64",
+                t.crop
+            ));
+        }
+        if !t.backend.can_train() {
+            return Err(format!(
+                "train.backend = {}: this backend cannot train (use flex, wgpu or cuda)",
+                t.backend
+            ));
+        }
+        Ok(())
+    }
+
+    /// The configuration as TOML (what the run directory records).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a config serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "[dataset]\nkind = \"sceneflow\"\nroot = \"data\"\n";
+
+    #[test]
+    fn defaults_follow_the_paper() {
+        let c = TrainConfig::parse(MINIMAL, Path::new("c.toml"), Path::new("/base"), &[]).unwrap();
+        assert_eq!(c.train.epochs, 70);
+        assert_eq!(c.train.batch_size, 8);
+        assert_eq!(c.train.crop, [320, 640]);
+        assert_eq!(c.train.loss_weights, [1.0, 0.8, 0.8, 0.6]);
+        assert_eq!(
+            c.optimizer,
+            OptimizerSection {
+                beta1: 0.9,
+                beta2: 0.999
+            }
+        );
+        assert_eq!(c.schedule, Schedule::sceneflow());
+        assert_eq!(c.model, EdNetConfig::default());
+        assert!(
+            matches!(&c.dataset, DatasetSpec::Sceneflow { root, .. } if root == Path::new("/base/data"))
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_with_name_and_line() {
+        let text = format!("{MINIMAL}\n[train]\nepochs = 3\nbatch_szie = 4\n");
+        let err = TrainConfig::parse(&text, Path::new("my.toml"), Path::new("."), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("my.toml") && err.contains("batch_szie") && err.contains("line 7"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn overrides_set_nested_keys_and_values_are_checked() {
+        let c = TrainConfig::parse(
+            MINIMAL,
+            Path::new("c.toml"),
+            Path::new("."),
+            &["train.epochs=2".into(), "model.variant=NS".into()],
+        )
+        .unwrap();
+        assert_eq!(c.train.epochs, 2);
+        assert_eq!(c.model.variant, ednet_model::Variant::Ns);
+        let err = TrainConfig::parse(
+            MINIMAL,
+            Path::new("c.toml"),
+            Path::new("."),
+            &["train.crop=[100, 64]".into()],
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("train.crop"), "{err}");
+        let err = TrainConfig::parse(
+            MINIMAL,
+            Path::new("c.toml"),
+            Path::new("."),
+            &["epochs".into()],
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("section.key=value"));
+        let err = TrainConfig::parse(
+            MINIMAL,
+            Path::new("c.toml"),
+            Path::new("."),
+            &["train.backend=ndarray".into()],
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("cannot train"), "{err}");
+    }
+}

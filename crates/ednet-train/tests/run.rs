@@ -1,0 +1,49 @@
+//! A short training run on the shipped dataset: the run directory's contract.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use ednet_model::weights::load_weights;
+use ednet_model::{EdNet, EdNetConfig};
+use ednet_train::config::TrainConfig;
+use ednet_train::run::train;
+
+#[test]
+fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
+    let config_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
+    let overrides = [
+        "train.epochs=1",
+        "validation.max_images=1",
+        "train.batch_size=4",
+    ]
+    .map(String::from);
+    let config = TrainConfig::load(&config_path, &overrides).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let summary = train(&config, dir.path(), true).unwrap();
+    assert_eq!(summary.steps, 2);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Validation at start (epoch 0), two steps, the final validation.
+    assert_eq!(lines.len(), 4);
+    assert_eq!(lines[0]["epoch"], 0);
+    assert!(lines[0]["epe"].as_f64().is_some() && lines[0]["d1_all"].as_f64().is_some());
+    for (i, line) in lines[1..3].iter().enumerate() {
+        assert_eq!(line["step"], i + 1);
+        assert_eq!(line["epoch"], 1);
+        assert!(line["loss"].as_f64().unwrap().is_finite());
+        assert_eq!(line["lr"], 1e-4);
+    }
+    assert_eq!(lines[3]["epoch"], 1);
+    // The resolved config and a checkpoint that ednet-infer can load.
+    let recorded = std::fs::read_to_string(dir.path().join("config.toml")).unwrap();
+    assert!(recorded.contains("epochs = 1"));
+    let checkpoint = dir.path().join("checkpoints/latest");
+    load_weights(
+        EdNet::new(&EdNetConfig::default(), &Device::flex()),
+        &checkpoint,
+    )
+    .unwrap();
+}
