@@ -226,3 +226,40 @@ fn batch_norm_normalises_with_batch_statistics_and_tracks_the_unbiased_variance(
     let y = values(eval.forward(tensor4(vec![2.0], [1, 1, 1, 1], &Device::flex())));
     assert_close(&y, &[2.0 / (1.0f32 + 1e-5).sqrt()], 1e-6);
 }
+
+#[test]
+fn the_error_map_switch_zeroes_only_the_photometric_error() {
+    use ednet_model::blocks::residual::ResidualModule;
+    let device = Device::flex();
+    let with_error = ResidualModule::new(1, 8, true, true, &device);
+    let mut without_error = with_error.clone();
+    without_error.use_error_map = false;
+    let mut rng = Lcg(9);
+    let (h, w) = (16, 32);
+    let left = tensor4(rng.vec(3 * h * w), [1, 3, h, w], &device);
+    let feature = tensor4(
+        rng.vec(8 * (h / 2) * (w / 2)),
+        [1, 8, h / 2, w / 2],
+        &device,
+    );
+    let zero_disp = Tensor::<4>::zeros([1, 1, h / 2, w / 2], &device);
+    let run = |m: &ResidualModule, right: Tensor<4>| {
+        values(m.forward(left.clone(), right, zero_disp.clone(), feature.clone()))
+    };
+    // Right == left and zero disparity: the warp reproduces the left view, the error is zero,
+    // and the switch makes no difference (up to the warp's float rounding).
+    assert_close(
+        &run(&with_error, left.clone()),
+        &run(&without_error, left.clone()),
+        1e-5,
+    );
+    // A different right view: the error map now matters.
+    let right = tensor4(rng.vec(3 * h * w), [1, 3, h, w], &device);
+    let (a, b) = (run(&with_error, right.clone()), run(&without_error, right));
+    let largest = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(largest > 1e-2, "the error map changed nothing: {largest}");
+}
