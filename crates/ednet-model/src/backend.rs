@@ -131,7 +131,7 @@ fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
         #[cfg(feature = "wgpu")]
         BackendKind::Wgpu => return Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
         #[cfg(feature = "cuda")]
-        BackendKind::Cuda => return Ok(Device::cuda(0)),
+        BackendKind::Cuda => return Ok(Device::cuda(0usize)),
         _ => {}
     }
     Err(BackendError::NotCompiled(kind))
