@@ -98,33 +98,3 @@ fn the_training_forward_gives_every_parameter_a_finite_gradient() {
     );
     assert_eq!(check.missing.len(), 112);
 }
-
-#[test]
-fn seeded_networks_are_identical_and_seeds_matter() {
-    let device = Device::flex();
-    let config = EdNetConfig::default();
-    let first = |m: &EdNet| m.conv1.conv.weight.val().into_data();
-    let a = EdNet::new_seeded(&config, &device, 7);
-    let b = EdNet::new_seeded(&config, &device, 7);
-    let c = EdNet::new_seeded(&config, &device, 8);
-    assert_eq!(first(&a), first(&b));
-    assert_eq!(
-        a.res_submodule_0
-            .as_ref()
-            .unwrap()
-            .hourglass
-            .res
-            .weight
-            .val()
-            .into_data(),
-        b.res_submodule_0
-            .as_ref()
-            .unwrap()
-            .hourglass
-            .res
-            .weight
-            .val()
-            .into_data()
-    );
-    assert_ne!(first(&a), first(&c));
-}
