@@ -141,13 +141,8 @@ pub fn index_kitti(
 
 #[cfg(test)]
 mod tests {
+    use super::super::walk::touch;
     use super::*;
-
-    fn touch(root: &Path, rel: &str) {
-        let p = root.join(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(p, b"").unwrap();
-    }
 
     fn tree(year: KittiYear, train: u32, test: u32) -> tempfile::TempDir {
         let dir = tempfile::tempdir().unwrap();

@@ -186,13 +186,8 @@ pub fn index_sceneflow(
 
 #[cfg(test)]
 mod tests {
+    use super::super::walk::touch;
     use super::*;
-
-    fn touch(root: &Path, rel: &str) {
-        let p = root.join(rel);
-        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
-        std::fs::write(p, b"").unwrap();
-    }
 
     /// A tree in the exact published layout, with decoy files that must be ignored.
     fn tree() -> tempfile::TempDir {

@@ -59,3 +59,11 @@ pub(crate) fn relative_slash(root: &Path, path: &Path) -> String {
         .collect::<Vec<_>>()
         .join("/")
 }
+
+/// Creates an empty file at `root/rel`, with its folders (for tests of the indexers).
+#[cfg(test)]
+pub(crate) fn touch(root: &Path, rel: &str) {
+    let p = root.join(rel);
+    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+    std::fs::write(p, b"").unwrap();
+}
