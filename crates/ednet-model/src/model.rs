@@ -110,6 +110,38 @@ impl burn::module::ModuleVisitor for Materialise {
     }
 }
 
+/// Gives every parameter an id derived from its module path (FNV-1a of the dotted path), so
+/// that ids, and with them optimiser states keyed by id, are the same in every process.
+struct PathDerivedIds {
+    path: Vec<String>,
+}
+
+impl burn::module::ModuleMapper for PathDerivedIds {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        let (_, tensor, mapper) = param.consume();
+        let id = burn::module::ParamId::from(path_hash(&self.path.join(".")));
+        burn::module::Param::from_mapped_value(id, tensor, mapper)
+    }
+}
+
+/// FNV-1a, 64 bits.
+fn path_hash(path: &str) -> u64 {
+    path.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
 /// What the encoder computes for one view.
 struct Features {
     conv1: Tensor<4>,
@@ -190,12 +222,20 @@ impl EdNet {
 
     /// A network initialised from `seed`: the same seed gives the same weights on the same
     /// backend. Parameters are materialised in module order right away, so the values do not
-    /// depend on what the caller does first.
+    /// depend on what the caller does first, and their ids are path-derived
+    /// ([`EdNet::with_stable_param_ids`]).
     pub fn new_seeded(config: &EdNetConfig, device: &Device, seed: u64) -> Self {
         device.seed(seed);
         let model = Self::new(config, device);
         model.visit(&mut Materialise);
-        model
+        model.with_stable_param_ids()
+    }
+
+    /// The same network with parameter ids derived from the parameters' module paths
+    /// (`conv1.0.weight`, ...), so that optimiser state saved by one process applies to the
+    /// parameters of another. [`EdNet::new_seeded`] already does this.
+    pub fn with_stable_param_ids(self) -> Self {
+        self.map(&mut PathDerivedIds { path: Vec::new() })
     }
 
     fn encode(&self, image: Tensor<4>) -> Features {

@@ -62,6 +62,13 @@ pub struct TrainSection {
     pub backend: BackendKind,
     /// CPU threads for the backend (0 = all cores; default 0).
     pub threads: usize,
+    /// Stop, with a checkpoint, once the run has taken this many steps (0 = no limit;
+    /// default 0). A later `--resume` continues from there.
+    pub max_steps: usize,
+    /// Run directory when `--out` is not given (default `runs/<config file name>`),
+    /// relative to the working directory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out_dir: Option<PathBuf>,
 }
 
 impl Default for TrainSection {
@@ -75,6 +82,8 @@ impl Default for TrainSection {
             loss_weights: crate::loss::SCENEFLOW_WEIGHTS,
             backend: BackendKind::Flex,
             threads: 0,
+            max_steps: 0,
+            out_dir: None,
         }
     }
 }
@@ -123,6 +132,49 @@ impl Default for ValidationSection {
     }
 }
 
+/// Which validation metric selects the `best` checkpoint (lower is better).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BestMetric {
+    /// End-point error.
+    Epe,
+    /// D1-all (percent).
+    D1All,
+}
+
+impl BestMetric {
+    /// The metric's key in metrics.jsonl.
+    pub fn key(self) -> &'static str {
+        match self {
+            BestMetric::Epe => "epe",
+            BestMetric::D1All => "d1_all",
+        }
+    }
+}
+
+/// `[checkpoint]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointSection {
+    /// Also checkpoint `latest` every N steps within an epoch (0 = at epoch ends only;
+    /// default 500), so that an interrupted run loses at most N steps.
+    pub every_steps: usize,
+    /// Epoch checkpoints `epoch-NNNN` to keep besides `latest` and `best` (default 3).
+    pub keep_last: usize,
+    /// Metric selecting `best` (default `epe`).
+    pub best_metric: BestMetric,
+}
+
+impl Default for CheckpointSection {
+    fn default() -> Self {
+        CheckpointSection {
+            every_steps: 500,
+            keep_last: 3,
+            best_metric: BestMetric::Epe,
+        }
+    }
+}
+
 /// A whole training configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -144,6 +196,9 @@ pub struct TrainConfig {
     /// `[validation]`.
     #[serde(default)]
     pub validation: ValidationSection,
+    /// `[checkpoint]`.
+    #[serde(default)]
+    pub checkpoint: CheckpointSection,
 }
 
 /// Applies `section.key=value` overrides to a TOML document. The value is parsed as TOML

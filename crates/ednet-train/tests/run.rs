@@ -6,7 +6,7 @@ use burn::tensor::Device;
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::config::TrainConfig;
-use ednet_train::run::train;
+use ednet_train::run::{Ending, RunOptions, train};
 
 #[test]
 fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
@@ -19,8 +19,9 @@ fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
     .map(String::from);
     let config = TrainConfig::load(&config_path, &overrides).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let summary = train(&config, dir.path(), true).unwrap();
+    let summary = train(&config, dir.path(), &RunOptions::default()).unwrap();
     assert_eq!(summary.steps, 2);
+    assert_eq!(summary.ending, Ending::Finished);
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
         .unwrap()
         .lines()
@@ -46,4 +47,16 @@ fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
         &checkpoint,
     )
     .unwrap();
+    // The one validation after training is the best so far; the plot is drawn.
+    assert!(
+        dir.path()
+            .join("checkpoints/best/model.safetensors")
+            .is_file()
+    );
+    assert_eq!(summary.best.unwrap().epoch, 1);
+    let svg = std::fs::read_to_string(dir.path().join("curves.svg")).unwrap();
+    assert!(svg.contains("<polyline"));
+    // A second run into the same directory is refused rather than overwriting it.
+    let err = train(&config, dir.path(), &RunOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
 }
