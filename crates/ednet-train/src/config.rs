@@ -48,6 +48,8 @@ pub enum ConfigError {
 pub struct TrainSection {
     /// Epochs to train (default 70).
     pub epochs: usize,
+    /// Split trained on (default `train`; `train_all` for KITTI submissions).
+    pub split: Split,
     /// Batch size (default 8).
     pub batch_size: usize,
     /// Random crop `[height, width]` (default `[320, 640]`).
@@ -75,6 +77,7 @@ impl Default for TrainSection {
     fn default() -> Self {
         TrainSection {
             epochs: 70,
+            split: Split::Train,
             batch_size: 8,
             crop: [320, 640],
             seed: 0,

@@ -19,7 +19,6 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
-use ednet_data::dataset::Split;
 use ednet_data::error::write_file_atomically;
 use ednet_data::image_io::read_rgb;
 use ednet_data::loader::{BatchLoader, LoaderConfig, read_sample};
@@ -309,7 +308,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Resu
         log,
     };
 
-    let train_samples = config.dataset.index(Split::Train)?;
+    let train_samples = config.dataset.index(t.split)?;
     let mut val_samples = config.dataset.index(config.validation.split)?;
     if config.validation.max_images > 0 {
         val_samples.truncate(config.validation.max_images);

@@ -1,0 +1,99 @@
+//! The `ednet-train` binary under interruption: Ctrl-C (SIGINT) checkpoints and exits with
+//! 130; SIGKILL in the middle of writing a checkpoint loses nothing but the steps after the
+//! last complete one; `--resume` finishes either run with every step logged exactly once.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ednet_train::checkpoint::{find, read_state};
+
+fn smoke_config() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml")
+}
+
+/// One epoch of 4 steps on 64 x 64 crops, a checkpoint after every step, no validation.
+fn start(run_dir: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .arg("--config")
+        .arg(smoke_config())
+        .arg("--out")
+        .arg(run_dir)
+        .args(["--progress", "plain"])
+        .args([
+            "--set=train.epochs=1",
+            "--set=train.crop=[64, 64]",
+            "--set=validation.every_epochs=0",
+            "--set=validation.at_start=false",
+            "--set=checkpoint.every_steps=1",
+            "--set=checkpoint.keep_last=0",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Polls until `ready` holds (or panics after two minutes).
+fn wait_for(what: &str, ready: impl Fn() -> bool) {
+    let start = Instant::now();
+    while !ready() {
+        assert!(start.elapsed() < Duration::from_secs(120), "timed out: {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn step_numbers(run_dir: &Path) -> Vec<u64> {
+    std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["step"].as_u64())
+        .collect()
+}
+
+fn resume_to_the_end(run_dir: &Path) {
+    let status = Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .arg("--resume")
+        .arg(run_dir)
+        .arg("--quiet")
+        .stdout(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success(), "resume failed: {status}");
+    assert_eq!(step_numbers(run_dir), [1, 2, 3, 4]);
+    let state = read_state(&run_dir.join("checkpoints/latest")).unwrap();
+    assert_eq!((state.step, state.epoch_complete), (4, true));
+}
+
+#[test]
+fn ctrl_c_checkpoints_and_exits_130() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = start(dir.path());
+    wait_for("the first step", || !step_numbers(dir.path()).is_empty());
+    let pid = child.id().to_string();
+    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    let state = read_state(&dir.path().join("checkpoints/latest")).unwrap();
+    assert!(state.step >= 1 && state.step < 4, "{state:?}");
+    assert_eq!(step_numbers(dir.path()).len(), state.step);
+    resume_to_the_end(dir.path());
+}
+
+#[test]
+fn sigkill_while_writing_a_checkpoint_keeps_the_previous_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let checkpoints = dir.path().join("checkpoints");
+    let mut child = start(dir.path());
+    // The second checkpoint is being built while the first is complete.
+    wait_for("a checkpoint write after the first", || {
+        checkpoints.join("latest").is_dir() && checkpoints.join(".latest.tmp").is_dir()
+    });
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let complete = find(&checkpoints, "latest").expect("a complete checkpoint survives");
+    let state = read_state(&complete).unwrap();
+    assert!(state.step >= 1, "{state:?}");
+    resume_to_the_end(dir.path());
+}

@@ -1,0 +1,83 @@
+//! The shipped configurations: they parse, carry the paper's recipe, and the KITTI one
+//! trains on a (synthetic) KITTI 2015 tree with sparse ground truth.
+
+use std::path::{Path, PathBuf};
+
+use ednet_data::dataset::{DatasetSpec, Split};
+use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
+use ednet_train::config::{BestMetric, TrainConfig};
+use ednet_train::loss::{KITTI_WEIGHTS, SCENEFLOW_WEIGHTS};
+use ednet_train::run::{Ending, RunOptions, train};
+use ednet_train::schedule::Schedule;
+
+fn config_path(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs").join(name)
+}
+
+#[test]
+fn the_sceneflow_config_spells_out_the_defaults() {
+    let config = TrainConfig::load(&config_path("sceneflow.toml"), &[]).unwrap();
+    let minimal = TrainConfig::parse(
+        "[dataset]\nkind = \"sceneflow\"\nroot = \"../datasets/sceneflow\"\n",
+        Path::new("minimal.toml"),
+        &config_path(""),
+        &[],
+    )
+    .unwrap();
+    assert_eq!(config, minimal);
+    assert_eq!(config.train.loss_weights, SCENEFLOW_WEIGHTS);
+    assert_eq!(config.schedule.lr(19), 1e-3);
+    assert_eq!(config.schedule.lr(69), 1e-3 / 32.0);
+}
+
+#[test]
+fn the_kitti_configs_follow_the_fine_tuning_recipe() {
+    for (name, epochs) in [
+        ("kitti.toml", 1000),
+        ("kitti2015.toml", 400),
+        ("kitti2012.toml", 400),
+    ] {
+        let c = TrainConfig::load(&config_path(name), &[]).unwrap();
+        assert_eq!(c.train.epochs, epochs, "{name}");
+        assert_eq!(c.train.crop, [256, 512], "{name}");
+        assert_eq!(c.train.loss_weights, KITTI_WEIGHTS, "{name}");
+        assert_eq!(c.train.split, Split::TrainAll, "{name}");
+        assert_eq!(c.schedule, Schedule::Constant { lr: 1e-4 }, "{name}");
+        assert_eq!(c.checkpoint.best_metric, BestMetric::D1All, "{name}");
+    }
+    let mixed = TrainConfig::load(&config_path("kitti.toml"), &[]).unwrap();
+    assert!(matches!(mixed.dataset, DatasetSpec::KittiMixed { .. }));
+}
+
+#[test]
+fn kitti_fine_tuning_trains_on_sparse_ground_truth() {
+    let data = tempfile::tempdir().unwrap();
+    write_tree(&SynthRequest {
+        layout: SynthLayout::Kitti2015,
+        out: data.path().to_path_buf(),
+        pairs: 5,
+        height: 64,
+        width: 128,
+        seed: 3,
+    })
+    .unwrap();
+    let root = format!("dataset.root={:?}", data.path().display().to_string());
+    let overrides = [
+        root.as_str(),
+        "train.crop=[64, 128]",
+        "train.batch_size=2",
+        "train.epochs=1",
+        "train.threads=0",
+        "validation.max_images=1",
+        "validation.every_epochs=1",
+        "checkpoint.keep_last=0",
+    ]
+    .map(String::from);
+    let config = TrainConfig::load(&config_path("kitti2015.toml"), &overrides).unwrap();
+    let run = tempfile::tempdir().unwrap();
+    let summary = train(&config, run.path(), &RunOptions::default()).unwrap();
+    assert_eq!((summary.steps, summary.ending), (2, Ending::Finished));
+    let last = summary.last.unwrap();
+    assert!(last.d1_all.is_some() && last.pixels > 0, "{last:?}");
+    assert!(run.path().join("checkpoints/best/model.safetensors").is_file());
+}
