@@ -123,3 +123,56 @@ fn bad_input_gives_clear_errors() {
         assert!(String::from_utf8_lossy(&o.stderr).contains("not compiled"));
     }
 }
+
+#[test]
+fn folders_and_globs_of_pairs_are_matched_by_file_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let (weights, _, _) = setup(dir.path(), 64, 64);
+    for (name, (h, w), seed) in [("a.png", (64, 96), 1), ("b.png", (70, 64), 2)] {
+        let pair = render_pair(seed, w, h);
+        write_rgb_png(dir.path().join("left").join(name), &pair.left).unwrap();
+        write_rgb_png(dir.path().join("right").join(name), &pair.right).unwrap();
+    }
+    let left_dir = dir.path().join("left");
+    let right_dir = dir.path().join("right");
+    let glob = format!("{}/*.png", left_dir.display());
+    for (left, out) in [
+        (left_dir.display().to_string(), "by-folder"),
+        (glob, "by-glob"),
+    ] {
+        let out_dir = dir.path().join(out);
+        let o = infer(&[
+            "--weights",
+            &weights,
+            "--left",
+            &left,
+            "--right",
+            right_dir.to_str().unwrap(),
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let a = read_disparity(out_dir.join("a.pfm")).unwrap();
+        let b = read_disparity(out_dir.join("b.pfm")).unwrap();
+        assert_eq!((a.width, a.height, b.width, b.height), (96, 64, 64, 70));
+        assert!(out_dir.join("b-color.png").is_file() && out_dir.join("a.png").is_file());
+    }
+    // A left view without its right view is named.
+    std::fs::remove_file(right_dir.join("b.png")).unwrap();
+    let o = infer(&[
+        "--weights",
+        &weights,
+        "--left",
+        left_dir.to_str().unwrap(),
+        "--right",
+        right_dir.to_str().unwrap(),
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("b.png") && err.contains("no right view"),
+        "{err}"
+    );
+}

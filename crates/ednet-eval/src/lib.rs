@@ -1,9 +1,21 @@
 //! `ednet-eval`: metrics, evaluation and inference on top of `ednet-model` and `ednet-data`.
 //!
 //! - [`metrics`]: EPE, >1px, >3px, D1-all (and >2/4/5px), pooled and per image.
+//! - [`evaluate`]: a network on a split, saved predictions against ground truth.
+//! - [`report`]: the result as a table, JSON and CSV.
+//! - [`submission`]: KITTI 2012 / 2015 submission layouts.
+//! - [`visualize`]: KITTI devkit error colours and error panels.
 //! - [`colormap`]: KITTI-style disparity colouring.
 //! - [`predictions`]: writing a prediction as PFM, KITTI 16-bit PNG and colour PNG.
+//! - [`config`]: the `[dataset]` and `[model]` of a training configuration.
+//! - [`resources`]: peak memory of the process.
 
 pub mod colormap;
+pub mod config;
+pub mod evaluate;
 pub mod metrics;
 pub mod predictions;
+pub mod report;
+pub mod resources;
+pub mod submission;
+pub mod visualize;

@@ -98,7 +98,7 @@ impl ErrorCounts {
 }
 
 /// Metric values: EPE in pixels, the others in percent.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Metrics {
     /// End-point error (mean absolute error, px).
     pub epe: Option<f64>,

@@ -20,13 +20,12 @@ use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use ednet_data::error::write_file_atomically;
-use ednet_data::image_io::read_rgb;
-use ednet_data::loader::{BatchLoader, LoaderConfig, read_sample};
+use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::sample::StereoSample;
-use ednet_eval::metrics::{Metrics, MetricsAccumulator};
+use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
+use ednet_eval::metrics::Metrics;
 use ednet_model::EdNet;
 use ednet_model::backend::training_device;
-use ednet_model::inference::predict_pair;
 use ednet_model::weights::load_weights;
 
 use crate::checkpoint::{self, BestRecord, CheckpointContents, TrainingState};
@@ -99,24 +98,26 @@ impl MetricsLog {
     }
 }
 
-/// Pooled metrics of `model` (in eval mode) on `samples`, full images padded to 64.
+/// Pooled metrics of `model` (in eval mode) on `samples`, full images padded to 64: the
+/// evaluation of `ednet-eval`.
 pub fn validate(
     model: &EdNet,
     samples: &[StereoSample],
     max_disp: f32,
     device: &Device,
 ) -> Result<Metrics> {
-    let model = model.valid();
-    let eval_device = device.clone().inner();
-    let mut acc = MetricsAccumulator::default();
-    for sample in samples {
-        let (_, _, gt) = read_sample(sample)?;
-        let gt = gt.with_context(|| format!("{}: validation needs ground truth", sample.name))?;
-        let (left, right) = (read_rgb(&sample.left)?, read_rgb(&sample.right)?);
-        let prediction = predict_pair(&model, &left, &right, &eval_device)?;
-        acc.add_image(&sample.name, &prediction.data, &gt.data, max_disp)?;
-    }
-    Ok(acc.pooled())
+    let options = ModelEvalOptions {
+        max_disp,
+        visualize: None,
+    };
+    let report = evaluate_model(
+        &model.valid(),
+        samples,
+        &device.clone().inner(),
+        &options,
+        |_| {},
+    )?;
+    Ok(report.pooled)
 }
 
 fn validation_record(epoch: usize, m: &Metrics) -> serde_json::Value {

@@ -38,7 +38,10 @@ fn start(run_dir: &Path) -> Child {
 fn wait_for(what: &str, ready: impl Fn() -> bool) {
     let start = Instant::now();
     while !ready() {
-        assert!(start.elapsed() < Duration::from_secs(120), "timed out: {what}");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "timed out: {what}"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
 }
@@ -72,7 +75,13 @@ fn ctrl_c_checkpoints_and_exits_130() {
     let mut child = start(dir.path());
     wait_for("the first step", || !step_numbers(dir.path()).is_empty());
     let pid = child.id().to_string();
-    assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130), "{status}");
     let state = read_state(&dir.path().join("checkpoints/latest")).unwrap();

@@ -11,7 +11,9 @@ use ednet_train::run::{Ending, RunOptions, train};
 use ednet_train::schedule::Schedule;
 
 fn config_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs")
+        .join(name)
 }
 
 #[test]
@@ -79,5 +81,9 @@ fn kitti_fine_tuning_trains_on_sparse_ground_truth() {
     assert_eq!((summary.steps, summary.ending), (2, Ending::Finished));
     let last = summary.last.unwrap();
     assert!(last.d1_all.is_some() && last.pixels > 0, "{last:?}");
-    assert!(run.path().join("checkpoints/best/model.safetensors").is_file());
+    assert!(
+        run.path()
+            .join("checkpoints/best/model.safetensors")
+            .is_file()
+    );
 }

@@ -8,9 +8,13 @@ use anyhow::{Context, Result, bail};
 use clap::{Args as ClapArgs, Parser, Subcommand};
 
 use burn::tensor::{Device, Tensor, TensorData};
+use ednet_data::loader::Batch;
+use ednet_eval::resources::peak_rss_mb;
 use ednet_model::backend::{BackendKind, inference_device, training_device};
 use ednet_model::summary::ParameterSummary;
 use ednet_model::{EdNet, EdNetConfig};
+use ednet_train::loss::SCENEFLOW_WEIGHTS;
+use ednet_train::step::{adam, train_step};
 
 /// Benchmarks of EDNet-F: median milliseconds over timed runs after warm-up, and the
 /// process's peak resident memory.
@@ -53,7 +57,9 @@ struct Common {
 enum Command {
     /// Eval-mode forward (inference) time per batch.
     Infer(Common),
-    /// Training-mode forward + multi-scale loss + backward (no optimiser step).
+    /// A whole training step: forward, multi-scale smooth-L1 loss, backward and Adam.
+    Train(Common),
+    /// Training-mode forward + a plain mean loss + backward (no optimiser step).
     ForwardBackward(Common),
     /// Parameters per block of EDNet-F.
     Summary,
@@ -63,8 +69,9 @@ enum Command {
 
 fn main() -> Result<()> {
     match Cli::parse().command {
-        Command::Infer(c) => bench(c, false),
-        Command::ForwardBackward(c) => bench(c, true),
+        Command::Infer(c) => bench(c, Kind::Inference),
+        Command::Train(c) => bench(c, Kind::TrainStep),
+        Command::ForwardBackward(c) => bench(c, Kind::ForwardBackward),
         Command::Profile(c) => profile(c),
         Command::Summary => {
             println!(
@@ -74,14 +81,6 @@ fn main() -> Result<()> {
             Ok(())
         }
     }
-}
-
-/// Peak resident set size of this process in MB (Linux `VmHWM`).
-fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
 }
 
 fn input(c: &Common, seed: usize, device: &Device) -> Tensor<4> {
@@ -95,7 +94,48 @@ fn input(c: &Common, seed: usize, device: &Device) -> Tensor<4> {
     )
 }
 
-fn bench(c: Common, backward: bool) -> Result<()> {
+/// What one timed run does.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Inference,
+    ForwardBackward,
+    TrainStep,
+}
+
+impl Kind {
+    fn name(self) -> &'static str {
+        match self {
+            Kind::Inference => "inference",
+            Kind::ForwardBackward => "forward+backward",
+            Kind::TrainStep => "train step",
+        }
+    }
+}
+
+/// A batch of the benchmark's input with a smooth synthetic disparity target.
+fn train_batch(c: &Common) -> Batch {
+    let n = c.batch * 3 * c.height * c.width;
+    let view = |seed: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i + seed) * 2654435761) % 2000) as f32 / 1000.0 - 1.0)
+            .collect()
+    };
+    let disparity = (0..c.batch * c.height * c.width)
+        .map(|i| 1.0 + ((i % c.width) as f32 / c.width as f32) * 100.0)
+        .collect();
+    Batch {
+        index: 0,
+        names: (0..c.batch).map(|i| format!("bench-{i}")).collect(),
+        height: c.height,
+        width: c.width,
+        left: view(1),
+        right: view(2),
+        disparity: Some(disparity),
+    }
+}
+
+fn bench(c: Common, kind: Kind) -> Result<()> {
+    let backward = kind != Kind::Inference;
     if !c.height.is_multiple_of(64) || !c.width.is_multiple_of(64) || c.runs == 0 {
         bail!("--height and --width must be multiples of 64 and --runs at least 1");
     }
@@ -109,12 +149,28 @@ fn bench(c: Common, backward: bool) -> Result<()> {
     } else {
         inference_device(backend)?
     };
-    let model = EdNet::new(&EdNetConfig::default(), &device);
+    let mut model = EdNet::new_seeded(&EdNetConfig::default(), &device, 0);
     let (left, right) = (input(&c, 1, &device), input(&c, 2, &device));
+    let batch = train_batch(&c);
+    let mut optimizer = adam(0.9, 0.999);
     let mut times = Vec::new();
     for run in 0..c.warmup + c.runs {
         let start = Instant::now();
-        if backward {
+        if kind == Kind::TrainStep {
+            let (next, loss) = train_step(
+                model,
+                &mut optimizer,
+                &batch,
+                SCENEFLOW_WEIGHTS,
+                192.0,
+                1e-4,
+                &device,
+            );
+            model = next;
+            loss.context("training step")?;
+            // Read one parameter back so that lazy backends finish the update.
+            let _ = model.conv1.conv.weight.val().sum().into_scalar::<f32>();
+        } else if backward {
             let out = model.forward_multiscale(left.clone(), right.clone());
             let loss = out.full.mean() * 1.0
                 + out.half.mean() * 0.8
@@ -143,11 +199,7 @@ fn bench(c: Common, backward: bool) -> Result<()> {
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
     let rss = peak_rss_mb();
-    let kind = if backward {
-        "forward+backward"
-    } else {
-        "inference"
-    };
+    let kind = kind.name();
     println!(
         "| {kind} | {} x {} | batch {} | {backend} | {} threads | median {median:.0} ms (min {:.0}, max {:.0}, {} runs) | peak RSS {} MB |",
         c.height,

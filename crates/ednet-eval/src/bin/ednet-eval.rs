@@ -1,0 +1,214 @@
+//! `ednet-eval`: the numbers that go into papers.
+//!
+//! - `ednet-eval --checkpoint PATH [--config FILE] [--split val|test|train|train_all]
+//!   [--json OUT] [--csv OUT] [--visualize N --vis-dir DIR]`: a network on a dataset split.
+//! - `ednet-eval --pred DIR --gt DIR [--max-disp 192] [--allow-missing] [--json OUT]`:
+//!   saved predictions of any method.
+//! - `ednet-eval --submit kitti2015|kitti2012 --checkpoint PATH --root DIR --out DIR`: a
+//!   KITTI submission of the test images.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Split};
+use ednet_eval::config::EvalConfig;
+use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model, evaluate_predictions};
+use ednet_eval::report::EvalReport;
+use ednet_eval::submission::{KittiBenchmark, write_submission};
+use ednet_model::backend::{BackendKind, inference_device};
+use ednet_model::weights::load_weights;
+use ednet_model::{EdNet, EdNetConfig};
+
+/// Evaluate EDNet checkpoints or saved predictions with the KITTI / Scene Flow metrics
+/// (EPE, >1px, >3px, D1-all on valid pixels 0 < gt < max_disp, pooled over images).
+#[derive(Parser)]
+#[command(name = "ednet-eval", version)]
+struct Args {
+    /// Weights: a checkpoint directory of ours, a .safetensors or a PyTorch .pth.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Configuration naming the dataset and model (default: the checkpoint directory's
+    /// config.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Split to evaluate.
+    #[arg(long, default_value = "val")]
+    split: String,
+    /// Evaluate at most this many images (0 = all).
+    #[arg(long, default_value_t = 0)]
+    max_images: usize,
+    /// Folder of predictions (.pfm or KITTI .png), matched to --gt by relative path.
+    #[arg(long, requires = "gt", conflicts_with_all = ["checkpoint", "config", "submit"])]
+    pred: Option<PathBuf>,
+    /// Folder of ground truth (.pfm or KITTI .png).
+    #[arg(long, requires = "pred")]
+    gt: Option<PathBuf>,
+    /// With --pred: count ground truth without prediction instead of failing.
+    #[arg(long, requires = "pred")]
+    allow_missing: bool,
+    /// Ground truth at or above this is invalid (default: the model's max_disp, 192).
+    #[arg(long)]
+    max_disp: Option<usize>,
+    /// Write a KITTI submission of the test images: kitti2015 or kitti2012.
+    #[arg(long, requires_all = ["checkpoint", "root", "out"])]
+    submit: Option<String>,
+    /// With --submit: the KITTI root (holding testing/).
+    #[arg(long, requires = "submit")]
+    root: Option<PathBuf>,
+    /// With --submit: the submission folder.
+    #[arg(long, requires = "submit")]
+    out: Option<PathBuf>,
+    /// Write the metrics as one JSON object.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the per-image metrics as CSV.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+    /// Write error panels (left, prediction, ground truth, error) of the first N images.
+    #[arg(long, default_value_t = 0)]
+    visualize: usize,
+    /// Folder of the error panels.
+    #[arg(long, default_value = "eval-visualize")]
+    vis_dir: PathBuf,
+    /// Backend: flex (default), ndarray, wgpu or cuda (if compiled in).
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// CPU threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("ednet-eval: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn bar(len: usize) -> ProgressBar {
+    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template("[{bar:30}] {pos}/{len} images, {per_sec}, eta {eta} {msg}")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn write_outputs(report: &EvalReport, args: &Args) -> Result<()> {
+    print!("{}", report.table());
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report.to_json()).expect("JSON serialises");
+        std::fs::write(path, text + "\n").with_context(|| format!("{}", path.display()))?;
+    }
+    if let Some(path) = &args.csv {
+        std::fs::write(path, report.to_csv()).with_context(|| format!("{}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// The dataset and model of an evaluation: --config, else the checkpoint's config.toml.
+fn eval_config(args: &Args, checkpoint: &Path) -> Result<EvalConfig> {
+    let path = match &args.config {
+        Some(p) => p.clone(),
+        None if checkpoint.join("config.toml").is_file() => checkpoint.join("config.toml"),
+        None => bail!(
+            "--config FILE is needed: {} holds no config.toml",
+            checkpoint.display()
+        ),
+    };
+    Ok(EvalConfig::load(&path)?)
+}
+
+fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> Result<EdNet> {
+    let device = inference_device(backend)?;
+    load_weights(EdNet::new(config, &device), checkpoint)
+        .with_context(|| format!("--checkpoint {}", checkpoint.display()))
+}
+
+fn run(args: Args) -> Result<()> {
+    if args.threads > 0 {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(args.threads)
+            .build_global()
+            .context("setting the number of threads")?;
+    }
+    let backend: BackendKind = args.backend.parse()?;
+    if let (Some(pred), Some(gt)) = (&args.pred, &args.gt) {
+        let max_disp = args.max_disp.unwrap_or(192) as f32;
+        let report = evaluate_predictions(pred, gt, max_disp, args.allow_missing)?;
+        return write_outputs(&report, &args);
+    }
+    let Some(checkpoint) = args.checkpoint.clone() else {
+        bail!("give --checkpoint PATH (with --config or --submit), or --pred DIR --gt DIR");
+    };
+    let device = inference_device(backend)?;
+    if let Some(benchmark) = &args.submit {
+        let benchmark: KittiBenchmark = benchmark.parse().map_err(anyhow::Error::msg)?;
+        let root = args.root.clone().expect("clap requires --root");
+        let out = args.out.clone().expect("clap requires --out");
+        let model_config = match &args.config {
+            Some(path) => EvalConfig::load(path)?.model,
+            None if checkpoint.join("config.toml").is_file() => {
+                EvalConfig::load(&checkpoint.join("config.toml"))?.model
+            }
+            None => EdNetConfig::default(),
+        };
+        let model = load_model(&checkpoint, &model_config, backend)?;
+        let dataset = match benchmark {
+            KittiBenchmark::Kitti2015 => DatasetSpec::Kitti2015 {
+                root,
+                ground_truth: KittiGroundTruth::Occ,
+            },
+            KittiBenchmark::Kitti2012 => DatasetSpec::Kitti2012 {
+                root,
+                ground_truth: KittiGroundTruth::Occ,
+            },
+        };
+        let samples = dataset.index(Split::Test)?;
+        let progress = bar(samples.len());
+        let written = write_submission(&model, &samples, benchmark, &out, &device, |_| {
+            progress.inc(1)
+        })?;
+        progress.finish_and_clear();
+        println!(
+            "wrote {} predictions under {} (zip its contents for the benchmark)",
+            written.len(),
+            out.display()
+        );
+        return Ok(());
+    }
+    let config = eval_config(&args, &checkpoint)?;
+    let split: Split = args.split.parse().map_err(anyhow::Error::msg)?;
+    let mut samples = config.dataset.index(split)?;
+    if args.max_images > 0 {
+        samples.truncate(args.max_images);
+    }
+    let model = load_model(&checkpoint, &config.model, backend)?;
+    let max_disp = args.max_disp.unwrap_or(config.model.max_disp) as f32;
+    if args.visualize > 0 {
+        std::fs::create_dir_all(&args.vis_dir)
+            .with_context(|| format!("{}", args.vis_dir.display()))?;
+    }
+    let progress = bar(samples.len());
+    let options = ModelEvalOptions {
+        max_disp,
+        visualize: (args.visualize > 0).then_some((args.vis_dir.as_path(), args.visualize)),
+    };
+    let report = evaluate_model(&model, &samples, &device, &options, |r| {
+        progress.set_message(r.name.clone());
+        progress.inc(1);
+    })?;
+    progress.finish_and_clear();
+    write_outputs(&report, &args)
+}

@@ -1,0 +1,93 @@
+//! KITTI benchmark submissions: test-set predictions at their exact sizes, KITTI 16-bit
+//! PNG, in the devkit's layout (2015: `disp_0/NNNNNN_10.png`; 2012: flat `NNNNNN_10.png`).
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use ednet_data::disparity::write_kitti_disparity;
+use ednet_data::image_io::read_rgb;
+use ednet_data::sample::StereoSample;
+use ednet_model::EdNet;
+use ednet_model::inference::predict_pair;
+
+use crate::evaluate::EvalError;
+use crate::predictions::for_kitti_png;
+
+/// Which benchmark a submission is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KittiBenchmark {
+    /// KITTI 2012 stereo.
+    Kitti2012,
+    /// KITTI 2015 scene flow (stereo).
+    Kitti2015,
+}
+
+impl std::str::FromStr for KittiBenchmark {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "kitti2012" => Ok(KittiBenchmark::Kitti2012),
+            "kitti2015" => Ok(KittiBenchmark::Kitti2015),
+            other => Err(format!(
+                "unknown benchmark {other:?}: expected kitti2015 or kitti2012"
+            )),
+        }
+    }
+}
+
+/// Where the prediction for the test image named `name` (`NNNNNN_10`) goes under `out`.
+pub fn submission_file(out: &Path, benchmark: KittiBenchmark, name: &str) -> PathBuf {
+    let file = format!("{name}.png");
+    match benchmark {
+        KittiBenchmark::Kitti2015 => out.join("disp_0").join(file),
+        KittiBenchmark::Kitti2012 => out.join(file),
+    }
+}
+
+/// Predicts every sample and writes the submission under `out`; returns the files written.
+/// Zero predictions are lifted to 1/256 so that the devkit counts every pixel as predicted.
+pub fn write_submission(
+    model: &EdNet,
+    samples: &[StereoSample],
+    benchmark: KittiBenchmark,
+    out: &Path,
+    device: &Device,
+    mut on_image: impl FnMut(&Path),
+) -> Result<Vec<PathBuf>, EvalError> {
+    if samples.is_empty() {
+        return Err(EvalError::Empty("the test split has no samples".into()));
+    }
+    let mut written = Vec::with_capacity(samples.len());
+    for sample in samples {
+        let (left, right) = (read_rgb(&sample.left)?, read_rgb(&sample.right)?);
+        let prediction =
+            predict_pair(model, &left, &right, device).map_err(|source| EvalError::Inference {
+                name: sample.name.clone(),
+                source,
+            })?;
+        let path = submission_file(out, benchmark, &sample.name);
+        write_kitti_disparity(&path, &for_kitti_png(&prediction))?;
+        on_image(&path);
+        written.push(path);
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn layouts_follow_the_devkit() {
+        let out = Path::new("/sub");
+        assert_eq!(
+            submission_file(out, KittiBenchmark::Kitti2015, "000007_10"),
+            Path::new("/sub/disp_0/000007_10.png")
+        );
+        assert_eq!(
+            submission_file(out, KittiBenchmark::Kitti2012, "000194_10"),
+            Path::new("/sub/000194_10.png")
+        );
+        assert!("kitti2016".parse::<KittiBenchmark>().is_err());
+    }
+}
