@@ -137,6 +137,22 @@ fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
     Err(BackendError::NotCompiled(kind))
 }
 
+/// Device `index` of backend `kind` (GPU backends number their devices; CPU backends have
+/// one device, returned for every index).
+#[allow(unreachable_code, unused_variables)]
+fn raw_device_at(kind: BackendKind, index: usize) -> Result<Device, BackendError> {
+    match kind {
+        #[cfg(feature = "wgpu")]
+        BackendKind::Wgpu if index > 0 => {
+            return Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(index)));
+        }
+        #[cfg(feature = "cuda")]
+        BackendKind::Cuda => return Ok(Device::cuda(index)),
+        _ => {}
+    }
+    raw_device(kind)
+}
+
 /// Runs a one-element computation on `device` to find out whether it works. GPU backends
 /// without an adapter panic on their device thread; the panic is caught (and silenced) here
 /// and turned into an error.
@@ -182,6 +198,27 @@ pub fn training_device(kind: BackendKind) -> Result<Device, BackendError> {
         return Err(BackendError::CannotTrain(kind));
     }
     Ok(inference_device(kind)?.autodiff())
+}
+
+/// `count` working autodiff devices for data-parallel training: devices `0..count` of a
+/// GPU backend (wgpu: the discrete GPUs when `count > 1`), or `count` handles of the one CPU
+/// device on a CPU backend (the parts of a batch then run one after another: useful to test
+/// the data-parallel path, not for speed).
+pub fn training_devices(kind: BackendKind, count: usize) -> Result<Vec<Device>, BackendError> {
+    if !kind.can_train() {
+        return Err(BackendError::CannotTrain(kind));
+    }
+    (0..count.max(1))
+        .map(|i| {
+            let device = if count > 1 {
+                raw_device_at(kind, i)?
+            } else {
+                raw_device(kind)?
+            };
+            probe(kind, &device)?;
+            Ok(device.autodiff())
+        })
+        .collect()
 }
 
 #[cfg(test)]

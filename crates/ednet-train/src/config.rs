@@ -64,6 +64,9 @@ pub struct TrainSection {
     pub backend: BackendKind,
     /// CPU threads for the backend (0 = all cores; default 0).
     pub threads: usize,
+    /// Devices to split each batch across (data parallel; default 1). GPU backends use
+    /// devices 0..N; on the CPU the parts run one after another.
+    pub devices: usize,
     /// Stop, with a checkpoint, once the run has taken this many steps (0 = no limit;
     /// default 0). A later `--resume` continues from there.
     pub max_steps: usize,
@@ -85,6 +88,7 @@ impl Default for TrainSection {
             loss_weights: crate::loss::SCENEFLOW_WEIGHTS,
             backend: BackendKind::Flex,
             threads: 0,
+            devices: 1,
             max_steps: 0,
             out_dir: None,
         }
@@ -282,6 +286,12 @@ impl TrainConfig {
         if t.batch_size == 0 {
             return Err("train.batch_size must be at least 1".into());
         }
+        if t.devices == 0 || t.devices > t.batch_size {
+            return Err(format!(
+                "train.devices = {} must be between 1 and train.batch_size = {}",
+                t.devices, t.batch_size
+            ));
+        }
         if t.crop.iter().any(|&c| c == 0 || !c.is_multiple_of(64)) {
             return Err(format!(
                 "train.crop = {:?} must be positive multiples of 64",
@@ -377,5 +387,15 @@ mod tests {
         )
         .unwrap_err();
         assert!(err.to_string().contains("cannot train"), "{err}");
+        for devices in ["train.devices=0", "train.devices=9"] {
+            let err = TrainConfig::parse(
+                MINIMAL,
+                Path::new("c.toml"),
+                Path::new("."),
+                &[devices.into()],
+            )
+            .unwrap_err();
+            assert!(err.to_string().contains("train.devices"), "{err}");
+        }
     }
 }

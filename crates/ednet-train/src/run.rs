@@ -25,14 +25,14 @@ use ednet_data::sample::StereoSample;
 use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
 use ednet_eval::metrics::Metrics;
 use ednet_model::EdNet;
-use ednet_model::backend::training_device;
+use ednet_model::backend::training_devices;
 use ednet_model::weights::load_weights;
 
 use crate::checkpoint::{self, BestRecord, CheckpointContents, TrainingState};
 use crate::config::TrainConfig;
 use crate::plot::{curves_from_metrics, curves_svg};
 use crate::progress::{Progress, ProgressMode, StepReport};
-use crate::step::{StepError, adam, train_step};
+use crate::step::{StepError, adam, train_step_parallel};
 
 /// The name of the checkpoint that `--resume` continues from.
 pub const LATEST: &str = "latest";
@@ -246,7 +246,8 @@ fn best_value(config: &TrainConfig, m: &Metrics) -> Option<f64> {
 pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Result<RunSummary> {
     let t = &config.train;
     let checkpoints = run_dir.join("checkpoints");
-    let device = training_device(t.backend)?;
+    let devices = training_devices(t.backend, t.devices)?;
+    let device = devices[0].clone();
     let max_disp = config.model.max_disp as f32;
     let mut model = EdNet::new_seeded(&config.model, &device, t.seed);
     let mut optimizer = adam(config.optimizer.beta1, config.optimizer.beta2);
@@ -364,14 +365,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Resu
                 break 'epochs;
             }
             let batch = batch?;
-            let (next, loss) = train_step(
+            let (next, loss) = train_step_parallel(
                 model,
                 &mut optimizer,
                 &batch,
                 t.loss_weights,
                 max_disp,
                 lr,
-                &device,
+                &devices,
             );
             model = next;
             let loss = match loss {

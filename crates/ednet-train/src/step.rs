@@ -1,8 +1,10 @@
 //! One optimisation step: batch to tensors, multi-scale forward, loss, backward, Adam.
 
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, MultiGradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_data::loader::Batch;
+use ednet_data::transforms::is_valid_disparity;
 use ednet_model::EdNet;
 
 use crate::loss::{MaskedTarget, ScaleWeights, multiscale_loss};
@@ -97,5 +99,159 @@ pub fn train_step(
     }
     let grads = GradientsParams::from_grads(loss.backward(), &model);
     let model = optimizer.step(lr, model, grads);
+    (model, Ok(value))
+}
+
+/// The samples `range` of `batch` as a batch of their own.
+fn sub_batch(batch: &Batch, range: std::ops::Range<usize>) -> Batch {
+    let view = batch.height * batch.width * 3;
+    let map = batch.height * batch.width;
+    Batch {
+        index: batch.index,
+        names: batch.names[range.clone()].to_vec(),
+        height: batch.height,
+        width: batch.width,
+        left: batch.left[range.start * view..range.end * view].to_vec(),
+        right: batch.right[range.start * view..range.end * view].to_vec(),
+        disparity: batch
+            .disparity
+            .as_ref()
+            .map(|d| d[range.start * map..range.end * map].to_vec()),
+    }
+}
+
+/// Splits `n` samples into `parts` contiguous ranges of sizes differing by at most one.
+pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
+    let parts = parts.clamp(1, n.max(1));
+    let (base, extra) = (n / parts, n % parts);
+    let mut start = 0;
+    (0..parts)
+        .map(|i| {
+            let len = base + usize::from(i < extra);
+            start += len;
+            start - len..start
+        })
+        .collect()
+}
+
+/// The loss of `batch` and its gradients computed data-parallel: the batch is split across
+/// `devices` (as PyTorch's DataParallel splits it across GPUs) and each part runs forward and
+/// backward on its own replica of `model`, in its own thread. Each part's loss is weighted by
+/// its share of the batch's valid pixels, so the summed loss, and the gradients that
+/// [`MultiGradientsParams`] sums, are those of the whole batch; batch-norm statistics are per
+/// part, as with unsynchronised batch norm in PyTorch. `None` when the batch has no ground
+/// truth.
+pub fn data_parallel_gradients(
+    model: &EdNet,
+    batch: &Batch,
+    weights: ScaleWeights,
+    max_disp: f32,
+    devices: &[Device],
+) -> Option<(f64, MultiGradientsParams)> {
+    let gt = batch.disparity.as_ref()?;
+    let map = batch.height * batch.width;
+    let valid = |r: &std::ops::Range<usize>| {
+        gt[r.start * map..r.end * map]
+            .iter()
+            .filter(|&&g| is_valid_disparity(g, max_disp))
+            .count()
+    };
+    let ranges = split_ranges(batch.len(), devices.len());
+    let total: usize = ranges.iter().map(valid).sum();
+    let run_part = |range: &std::ops::Range<usize>, device: &Device| {
+        let share = if total == 0 {
+            1.0 / ranges.len() as f64
+        } else {
+            valid(range) as f64 / total as f64
+        };
+        let part = sub_batch(batch, range.clone());
+        let replica = model.clone().fork(device);
+        let part_gt = part.disparity.as_ref().expect("checked above");
+        let target = MaskedTarget::new(
+            part_gt,
+            [part.len(), part.height, part.width],
+            max_disp,
+            device,
+        );
+        let (left, right) = batch_views(&part, device);
+        let out = replica.forward_multiscale(left, right);
+        let loss = multiscale_loss(
+            [out.full, out.half, out.quarter, out.eighth],
+            &target,
+            weights,
+        ) * share;
+        let value = f64::from(loss.clone().into_scalar::<f32>());
+        let grads = GradientsParams::from_grads(loss.backward(), &replica);
+        (value, grads, device.clone())
+    };
+    // Distinct devices run concurrently, one thread each; parts that share a device (the
+    // CPU) run one after another.
+    let distinct = devices
+        .iter()
+        .enumerate()
+        .all(|(i, d)| devices[..i].iter().all(|e| e != d));
+    let parts: Vec<(f64, GradientsParams, Device)> = if distinct {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = ranges
+                .iter()
+                .zip(devices)
+                .map(|(range, device)| scope.spawn(|| run_part(range, device)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("a replica's step panicked"))
+                .collect()
+        })
+    } else {
+        ranges
+            .iter()
+            .zip(devices)
+            .map(|(range, device)| run_part(range, device))
+            .collect()
+    };
+    let value = parts.iter().map(|p| p.0).sum();
+    let grads = MultiGradientsParams {
+        grads: parts.into_iter().map(|(_, g, d)| (g, d)).collect(),
+    };
+    Some((value, grads))
+}
+
+/// One data-parallel step ([`data_parallel_gradients`], then one Adam update). With one
+/// device this is [`train_step`].
+#[allow(clippy::too_many_arguments)]
+pub fn train_step_parallel(
+    model: EdNet,
+    optimizer: &mut ModuleOptimizer,
+    batch: &Batch,
+    weights: ScaleWeights,
+    max_disp: f32,
+    lr: f64,
+    devices: &[Device],
+) -> (EdNet, Result<f64, StepError>) {
+    if devices.len() <= 1 || batch.len() <= 1 {
+        return train_step(model, optimizer, batch, weights, max_disp, lr, &devices[0]);
+    }
+    let names = || batch.names.join(", ");
+    let Some((value, grads)) = data_parallel_gradients(&model, batch, weights, max_disp, devices)
+    else {
+        return (
+            model,
+            Err(StepError::NoGroundTruth {
+                index: batch.index,
+                names: names(),
+            }),
+        );
+    };
+    if !value.is_finite() {
+        return (
+            model,
+            Err(StepError::NonFiniteLoss {
+                loss: value,
+                index: batch.index,
+                names: names(),
+            }),
+        );
+    }
+    let model = optimizer.step_multi(lr, model, grads);
     (model, Ok(value))
 }
