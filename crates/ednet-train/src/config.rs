@@ -103,6 +103,9 @@ pub struct OptimizerSection {
     pub beta1: f32,
     /// Adam beta2 (default 0.999).
     pub beta2: f32,
+    /// L2 weight decay added to the gradients, as PyTorch's `Adam(weight_decay=...)`
+    /// (default 0: the paper uses none).
+    pub weight_decay: f32,
 }
 
 impl Default for OptimizerSection {
@@ -110,6 +113,7 @@ impl Default for OptimizerSection {
         OptimizerSection {
             beta1: 0.9,
             beta2: 0.999,
+            weight_decay: 0.0,
         }
     }
 }
@@ -286,6 +290,19 @@ impl TrainConfig {
         if t.batch_size == 0 {
             return Err("train.batch_size must be at least 1".into());
         }
+        let o = &self.optimizer;
+        if !(0.0..1.0).contains(&o.beta1) || !(0.0..1.0).contains(&o.beta2) {
+            return Err(format!(
+                "optimizer.beta1 = {} and optimizer.beta2 = {} must be in [0, 1)",
+                o.beta1, o.beta2
+            ));
+        }
+        if !(o.weight_decay >= 0.0 && o.weight_decay.is_finite()) {
+            return Err(format!(
+                "optimizer.weight_decay = {} must be finite and >= 0",
+                o.weight_decay
+            ));
+        }
         if t.devices == 0 || t.devices > t.batch_size {
             return Err(format!(
                 "train.devices = {} must be between 1 and train.batch_size = {}",
@@ -330,7 +347,8 @@ mod tests {
             c.optimizer,
             OptimizerSection {
                 beta1: 0.9,
-                beta2: 0.999
+                beta2: 0.999,
+                weight_decay: 0.0,
             }
         );
         assert_eq!(c.schedule, Schedule::sceneflow());

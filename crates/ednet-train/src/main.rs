@@ -35,6 +35,9 @@ struct Args {
     /// Override a config key, e.g. --set train.epochs=2 (repeatable).
     #[arg(long = "set")]
     overrides: Vec<String>,
+    /// Backend (overrides train.backend): flex, wgpu or cuda (as compiled in).
+    #[arg(long)]
+    backend: Option<String>,
     /// Progress display: a bar on terminals, plain lines in logs.
     #[arg(long, value_enum, default_value = "auto")]
     progress: ProgressMode,
@@ -69,7 +72,10 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
-fn run(args: Args) -> Result<ExitCode> {
+fn run(mut args: Args) -> Result<ExitCode> {
+    if let Some(backend) = &args.backend {
+        args.overrides.push(format!("train.backend={backend:?}"));
+    }
     let (config, run_dir) = match (&args.resume, &args.config) {
         (Some(dir), _) => (resume_config(dir, &args.overrides)?, dir.clone()),
         (None, Some(path)) => {

@@ -32,7 +32,7 @@ use crate::checkpoint::{self, BestRecord, CheckpointContents, TrainingState};
 use crate::config::TrainConfig;
 use crate::plot::{curves_from_metrics, curves_svg};
 use crate::progress::{Progress, ProgressMode, StepReport};
-use crate::step::{StepError, adam, train_step_parallel};
+use crate::step::{StepError, adam_with_decay, train_step_parallel};
 
 /// The name of the checkpoint that `--resume` continues from.
 pub const LATEST: &str = "latest";
@@ -250,7 +250,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Resu
     let device = devices[0].clone();
     let max_disp = config.model.max_disp as f32;
     let mut model = EdNet::new_seeded(&config.model, &device, t.seed);
-    let mut optimizer = adam(config.optimizer.beta1, config.optimizer.beta2);
+    let o = &config.optimizer;
+    let mut optimizer = adam_with_decay(o.beta1, o.beta2, o.weight_decay);
 
     std::fs::create_dir_all(run_dir).with_context(|| format!("{}", run_dir.display()))?;
     let metrics_path = run_dir.join("metrics.jsonl");

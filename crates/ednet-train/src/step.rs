@@ -34,13 +34,27 @@ pub enum StepError {
     },
 }
 
-/// Adam with PyTorch's defaults (beta1 0.9, beta2 0.999, eps 1e-8), as the paper trains.
+/// Adam with PyTorch's epsilon (1e-8) and no weight decay, as the paper trains (beta1 0.9,
+/// beta2 0.999).
 pub fn adam(beta1: f32, beta2: f32) -> ModuleOptimizer {
-    AdamConfig::new()
+    adam_with_decay(beta1, beta2, 0.0)
+}
+
+/// Adam with PyTorch's epsilon and an L2 `weight_decay` added to the gradients (PyTorch's
+/// `Adam(weight_decay=...)`; 0 = none).
+pub fn adam_with_decay(beta1: f32, beta2: f32, weight_decay: f32) -> ModuleOptimizer {
+    let config = AdamConfig::new()
         .with_beta_1(beta1)
         .with_beta_2(beta2)
-        .with_epsilon(1e-8)
-        .init()
+        .with_epsilon(1e-8);
+    let config = if weight_decay > 0.0 {
+        config.with_weight_decay(Some(burn::optim::decay::WeightDecayConfig::new(
+            weight_decay,
+        )))
+    } else {
+        config
+    };
+    config.init()
 }
 
 /// The left and right views of a batch as `[N, 3, H, W]` tensors.

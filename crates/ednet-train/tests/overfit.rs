@@ -1,33 +1,14 @@
 //! A few Adam steps on one batch of the shipped dataset: the loss must fall.
 
-use std::path::Path;
-
 use burn::tensor::Device;
-use ednet_data::dataset::{DatasetSpec, Pass, Split};
-use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::step::{StepError, adam, train_step};
 
+mod common;
+
 fn one_batch() -> ednet_data::loader::Batch {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/tiny-sceneflow");
-    let spec = DatasetSpec::Sceneflow {
-        root,
-        pass: Pass::Final,
-        exclude: None,
-    };
-    let loader = BatchLoader::new(
-        spec.index(Split::Train).unwrap(),
-        LoaderConfig {
-            batch_size: 2,
-            crop: Some((64, 128)),
-            workers: 0,
-            seed: 1,
-            ..LoaderConfig::default()
-        },
-    )
-    .unwrap();
-    loader.epoch(0, 0).next().unwrap().unwrap()
+    common::tiny_batch(2, (64, 128), 1)
 }
 
 #[test]

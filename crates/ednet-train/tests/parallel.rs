@@ -1,11 +1,10 @@
 //! Data-parallel steps on two (CPU) devices against one step on the whole batch.
 
-use std::path::Path;
+mod common;
 
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
-use ednet_data::dataset::{DatasetSpec, Pass, Split};
-use ednet_data::loader::{Batch, BatchLoader, LoaderConfig};
+use ednet_data::loader::Batch;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::loss::{MaskedTarget, multiscale_loss};
@@ -23,24 +22,7 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 /// one sample is degenerate (its output does not depend on its input) and gradients through
 /// it are rounding noise.
 fn doubled_batch() -> Batch {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/tiny-sceneflow");
-    let spec = DatasetSpec::Sceneflow {
-        root,
-        pass: Pass::Final,
-        exclude: None,
-    };
-    let loader = BatchLoader::new(
-        spec.index(Split::Train).unwrap(),
-        LoaderConfig {
-            batch_size: 1,
-            crop: Some((128, 256)),
-            workers: 0,
-            seed: 2,
-            ..LoaderConfig::default()
-        },
-    )
-    .unwrap();
-    let one = loader.epoch(0, 0).next().unwrap().unwrap();
+    let one = common::tiny_batch(1, (128, 256), 2);
     let twice = |v: &Vec<f32>| [v.clone(), v.clone()].concat();
     Batch {
         index: 0,

@@ -56,6 +56,33 @@ fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
     assert_eq!(summary.best.unwrap().epoch, 1);
     let svg = std::fs::read_to_string(dir.path().join("curves.svg")).unwrap();
     assert!(svg.contains("<polyline"));
+    // A new run initialised from the checkpoint starts from its weights: its validation
+    // before any step is the first run's last one.
+    let init_config = TrainConfig::load(
+        &config_path,
+        &[overrides.to_vec(), vec!["train.epochs=0".into()]].concat(),
+    )
+    .unwrap();
+    let second = tempfile::tempdir().unwrap();
+    let options = RunOptions {
+        init: Some(checkpoint.clone()),
+        ..RunOptions::default()
+    };
+    let initialised = train(&init_config, second.path(), &options).unwrap();
+    assert_eq!(
+        initialised.initial.unwrap().epe,
+        summary.last.unwrap().epe,
+        "--init did not load the checkpoint"
+    );
+    let bad = RunOptions {
+        init: Some(dir.path().join("missing.safetensors")),
+        ..RunOptions::default()
+    };
+    let err = train(&init_config, tempfile::tempdir().unwrap().path(), &bad).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("missing.safetensors"),
+        "{err:#}"
+    );
     // A second run into the same directory is refused rather than overwriting it.
     let err = train(&config, dir.path(), &RunOptions::default()).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
