@@ -87,3 +87,36 @@ fn a_short_run_writes_metrics_and_a_loadable_checkpoint() {
     let err = train(&config, dir.path(), &RunOptions::default()).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
 }
+
+#[test]
+fn a_non_finite_loss_stops_the_run_and_keeps_the_last_good_state() {
+    let config_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
+    // A rate that blows the weights up in one step: the second step's loss is not finite.
+    let overrides = [
+        "train.epochs=1",
+        "train.crop=[64, 64]",
+        "validation.every_epochs=0",
+        "validation.at_start=false",
+        "checkpoint.keep_last=0",
+        "schedule.lr=1e30",
+    ]
+    .map(String::from);
+    let config = TrainConfig::load(&config_path, &overrides).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let err = format!(
+        "{:#}",
+        train(&config, dir.path(), &RunOptions::default()).unwrap_err()
+    );
+    assert!(
+        err.contains("step 2") && err.contains("non-finite loss"),
+        "{err}"
+    );
+    let state =
+        ednet_train::checkpoint::read_state(&dir.path().join("checkpoints/latest")).unwrap();
+    assert_eq!(state.step, 1);
+    let steps = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(steps, 1, "only the good step is logged");
+}
