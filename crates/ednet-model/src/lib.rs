@@ -7,10 +7,12 @@
 //!   module, PyTorch-semantics batch norm.
 //! - [`model`]: [`EdNet`] itself.
 //! - [`backend`]: run-time backend selection.
+//! - [`cpu`]: CPU worker threads and flushing of subnormal floats.
 
 pub mod backend;
 pub mod blocks;
 pub mod config;
+pub mod cpu;
 pub mod inference;
 pub mod model;
 pub mod summary;

@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use ednet_eval::metrics::Metrics;
+use ednet_model::cpu::configure_cpu_threads;
 use ednet_train::config::TrainConfig;
 use ednet_train::progress::ProgressMode;
 use ednet_train::run::{Ending, RunOptions, resume_config, train};
@@ -93,12 +94,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
         }
         (None, None) => bail!("--config FILE or --resume RUN_DIR is required"),
     };
-    if config.train.threads > 0 {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(config.train.threads)
-            .build_global()
-            .context("thread pool")?;
-    }
+    configure_cpu_threads(config.train.threads).context("thread pool")?;
     let options = RunOptions {
         progress: if args.quiet {
             ProgressMode::Quiet

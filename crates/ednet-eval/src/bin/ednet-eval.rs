@@ -12,6 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use ednet_model::cpu::configure_cpu_threads;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Split};
@@ -137,12 +138,7 @@ fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> 
 }
 
 fn run(args: Args) -> Result<()> {
-    if args.threads > 0 {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(args.threads)
-            .build_global()
-            .context("setting the number of threads")?;
-    }
+    configure_cpu_threads(args.threads).context("setting the number of threads")?;
     let backend: BackendKind = args.backend.parse()?;
     if let (Some(pred), Some(gt)) = (&args.pred, &args.gt) {
         let max_disp = args.max_disp.unwrap_or(192) as f32;

@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use ednet_model::cpu::configure_cpu_threads;
 
 use ednet_data::image_io::read_rgb;
 use ednet_eval::predictions::write_prediction;
@@ -64,12 +65,7 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    if args.threads > 0 {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(args.threads)
-            .build_global()
-            .context("setting the number of threads")?;
-    }
+    configure_cpu_threads(args.threads).context("setting the number of threads")?;
     let backend: BackendKind = args.backend.parse()?;
     let variant: Variant = args.variant.parse().map_err(anyhow::Error::msg)?;
     let config = EdNetConfig {

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args as ClapArgs, Parser, Subcommand};
+use ednet_model::cpu::configure_cpu_threads;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_data::loader::Batch;
@@ -139,10 +140,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     if !c.height.is_multiple_of(64) || !c.width.is_multiple_of(64) || c.runs == 0 {
         bail!("--height and --width must be multiples of 64 and --runs at least 1");
     }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(c.threads)
-        .build_global()
-        .context("thread pool")?;
+    configure_cpu_threads(c.threads).context("thread pool")?;
     let backend: BackendKind = c.backend.parse()?;
     let device = if backward {
         training_device(backend)?
@@ -243,10 +241,7 @@ fn sync(t: Tensor<4>) {
 
 fn profile(c: Common) -> Result<()> {
     use ednet_model::blocks::cost_volume::correlation_volume;
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(c.threads)
-        .build_global()
-        .context("thread pool")?;
+    configure_cpu_threads(c.threads).context("thread pool")?;
     let device = inference_device(c.backend.parse()?)?;
     let m = EdNet::new(&EdNetConfig::default(), &device);
     let (left, right) = (input(&c, 1, &device), input(&c, 2, &device));
