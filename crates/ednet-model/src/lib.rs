@@ -14,6 +14,7 @@ pub mod blocks;
 pub mod config;
 pub mod cpu;
 pub mod inference;
+pub mod kernels;
 pub mod model;
 pub mod summary;
 pub mod weights;

@@ -1,5 +1,6 @@
 //! EDNet: encoder, combined volume, aggregation, decoder, residual refinement.
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::tensor::activation::relu;
@@ -293,12 +294,12 @@ impl EdNet {
         let conv6_1 = self.conv6_1.forward(self.conv6.forward(conv5_1.clone()));
         // Decoder.
         let step = |up: &UpConv, i: &ConvTranspose2d, x: Tensor<4>, skip: Tensor<4>| {
-            i.forward(Tensor::cat(vec![up.forward(x), skip], 1))
+            kernels::conv_transpose2d(i, Tensor::cat(vec![up.forward(x), skip], 1))
         };
         let iconv5 = step(&self.upconv5, &self.iconv5, conv6_1, conv5_1);
         let iconv4 = step(&self.upconv4, &self.iconv4, iconv5, conv4_1);
         let iconv3 = step(&self.upconv3, &self.iconv3, iconv4, conv3_1);
-        let pr3 = relu(self.disp3.forward(iconv3.clone()));
+        let pr3 = relu(kernels::conv2d(&self.disp3, iconv3.clone()));
         let iconv2 = step(&self.upconv2, &self.iconv2, iconv3, l.conv2);
         let iconv1 = step(&self.upconv1, &self.iconv1, iconv2.clone(), l.conv1);
         let iconv0 = step(&self.upconv0, &self.iconv0, iconv1.clone(), left.clone());

@@ -1,5 +1,6 @@
 //! Spatial attention of the residual module (Section III-C).
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::{relu, sigmoid};
@@ -33,6 +34,6 @@ impl SpatialAttention {
     pub fn forward(&self, query: Tensor<4>) -> Tensor<4> {
         let x = relu(self.reduce.forward(query));
         let x = relu(self.mix.forward(x));
-        sigmoid(self.project.forward(x))
+        sigmoid(kernels::conv2d(&self.project, x))
     }
 }

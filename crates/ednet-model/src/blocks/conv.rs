@@ -1,6 +1,7 @@
 //! The convolution helpers of the architecture: `conv`, `upconv`, `iconv`, and the
 //! no-bias convolution + BN pairs of the residual modules.
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
@@ -83,7 +84,7 @@ impl ConvLeaky {
 
     /// `[N, in, H, W] -> [N, out, H / s, W / s]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        leaky_relu(self.conv.forward(x), LEAKY_SLOPE)
+        leaky_relu(kernels::conv2d(&self.conv, x), LEAKY_SLOPE)
     }
 }
 
@@ -104,7 +105,7 @@ impl UpConv {
 
     /// `[N, in, H, W] -> [N, out, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        leaky_relu(self.conv.forward(x), LEAKY_SLOPE)
+        leaky_relu(kernels::conv_transpose2d(&self.conv, x), LEAKY_SLOPE)
     }
 }
 
@@ -141,7 +142,7 @@ impl ConvBn {
 
     /// Convolution then BN (no activation).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(kernels::conv2d(&self.conv, x))
     }
 }
 
@@ -165,6 +166,6 @@ impl ConvTransposeBn {
 
     /// `[N, in, H, W] -> [N, out, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        self.bn.forward(self.conv.forward(x))
+        self.bn.forward(kernels::conv_transpose2d(&self.conv, x))
     }
 }

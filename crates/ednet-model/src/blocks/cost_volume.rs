@@ -3,6 +3,7 @@
 //!
 //! Disparity convention: a left pixel at column `x` matches the right pixel at `x - d`.
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::PaddingConfig3d;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
@@ -116,8 +117,16 @@ impl SqueezedConcatenation {
     /// `[N, C, H, W] x 2 -> [N, levels, H, W]`.
     pub fn forward(&self, left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
         let v = concatenation_volume(left, right, levels);
-        let v = relu(self.block1.bn.forward(self.block1.conv.forward(v)));
-        let v = relu(self.block2.bn.forward(self.block2.conv.forward(v)));
-        self.project.forward(v).squeeze_dim(1)
+        let v = relu(
+            self.block1
+                .bn
+                .forward(kernels::conv3d(&self.block1.conv, v)),
+        );
+        let v = relu(
+            self.block2
+                .bn
+                .forward(kernels::conv3d(&self.block2.conv, v)),
+        );
+        kernels::conv3d(&self.project, v).squeeze_dim(1)
     }
 }

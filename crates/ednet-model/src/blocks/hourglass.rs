@@ -1,6 +1,7 @@
 //! The residual hourglass of the attention-based residual module (PSMNet-style, 2-D, no
 //! biases).
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::relu;
@@ -57,8 +58,8 @@ impl Hourglass {
         let c2 = relu(self.conv2.forward(c1));
         let c3 = relu(self.conv3.forward(c2.clone()));
         let c4 = relu(self.conv4.forward(c3));
-        let c5 = relu(self.conv5.forward(c4) + self.redir2.forward(c2));
-        let c6 = relu(self.conv6.forward(c5) + self.redir1.forward(x));
-        self.res.forward(c6)
+        let c5 = relu(self.conv5.forward(c4) + kernels::conv2d(&self.redir2, c2));
+        let c6 = relu(self.conv6.forward(c5) + kernels::conv2d(&self.redir1, x));
+        kernels::conv2d(&self.res, c6)
     }
 }

@@ -1,5 +1,6 @@
 //! `ResBlock(in, out, stride)`: the residual block of the encoder and the aggregation.
 
+use crate::kernels;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::relu;
@@ -50,10 +51,10 @@ impl ResBlock {
 
     /// `[N, in, H, W] -> [N, out, H / stride, W / stride]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let main = relu(self.bn1.forward(self.conv1.forward(x.clone())));
-        let main = self.bn2.forward(self.conv2.forward(main));
+        let main = relu(self.bn1.forward(kernels::conv2d(&self.conv1, x.clone())));
+        let main = self.bn2.forward(kernels::conv2d(&self.conv2, main));
         let skip = match &self.shortcut {
-            Some(s) => s.bn.forward(s.conv.forward(x)),
+            Some(s) => s.bn.forward(kernels::conv2d(&s.conv, x)),
             None => x,
         };
         relu(main + skip)

@@ -1,0 +1,224 @@
+//! Convolution layers with fast weight gradients on the CPU backend.
+//!
+//! Burn's generic convolution backward computes the weight gradient as another convolution whose
+//! kernel is the whole output gradient, which burn-flex runs slowly (about 45 % of a training
+//! step). These functions run a layer exactly like its `forward` does; when the tensors are
+//! autodiff tensors on burn-flex they record an operation whose backward computes the weight
+//! gradient as tiled im2col + matrix products ([`weight_grad`]) and the input gradient with
+//! Burn's own kernels. On every other backend, and for grouped convolutions, they call the
+//! layer's own `forward` (so do layers with `Same` or `Valid` padding: EDNet's are explicit).
+
+#[cfg(feature = "flex")]
+mod flex_conv;
+pub mod weight_grad;
+
+use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose2d};
+use burn::nn::{PaddingConfig2d, PaddingConfig3d};
+use burn::tensor::Tensor;
+use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+
+/// `conv.forward(x)`, with the fast weight gradient where it applies.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if let (1, PaddingConfig2d::Explicit(top, left, bottom, right)) = (conv.groups, &conv.padding) {
+        let (top, left, bottom, right) = (*top, *left, *bottom, *right);
+        let options = ConvOptions::new_with_padding(
+            conv.stride,
+            [(top, bottom), (left, right)],
+            conv.dilation,
+            1,
+        );
+        match flex_conv::conv2d(x, conv.weight.val(), options) {
+            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
+            Err(x) => return conv.forward(x),
+        }
+    }
+    conv.forward(x)
+}
+
+/// `conv.forward(x)`, with the fast weight gradient where it applies.
+pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    #[cfg(feature = "flex")]
+    if let (1, PaddingConfig3d::Explicit(d, h, w)) = (conv.groups, &conv.padding) {
+        let options = ConvOptions::new(conv.stride, [*d, *h, *w], conv.dilation, 1);
+        match flex_conv::conv3d(x, conv.weight.val(), options) {
+            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
+            Err(x) => return conv.forward(x),
+        }
+    }
+    conv.forward(x)
+}
+
+/// `conv.forward(x)`, with the fast weight gradient where it applies.
+pub fn conv_transpose2d(conv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
+    #[cfg(feature = "flex")]
+    if conv.groups == 1 {
+        let options = ConvTransposeOptions::new(
+            conv.stride,
+            conv.padding,
+            conv.padding_out,
+            conv.dilation,
+            1,
+        );
+        match flex_conv::conv_transpose2d(x, conv.weight.val(), options) {
+            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
+            Err(x) => return conv.forward(x),
+        }
+    }
+    conv.forward(x)
+}
+
+/// `y + bias` broadcast over every axis but the channels (axis 1).
+#[cfg(feature = "flex")]
+fn add_bias<const D: usize>(y: Tensor<D>, bias: Option<Tensor<1>>) -> Tensor<D> {
+    match bias {
+        None => y,
+        Some(bias) => {
+            let mut shape = [1usize; D];
+            shape[1] = bias.dims()[0];
+            y + bias.reshape(shape)
+        }
+    }
+}
+
+#[cfg(all(test, feature = "flex"))]
+mod tests {
+    use super::*;
+    use burn::module::Param;
+    use burn::nn::conv::{Conv2dConfig, Conv3dConfig, ConvTranspose2dConfig};
+    use burn::tensor::{Device, Distribution};
+
+    fn device() -> Device {
+        Device::flex().autodiff()
+    }
+
+    /// Values and gradients (input, weight, bias) of `ours` and `burns` on the same input and an
+    /// output weighting that makes every output element matter differently.
+    fn compare<const D: usize>(
+        x: Tensor<D>,
+        weight: &Param<Tensor<D>>,
+        bias: &Param<Tensor<1>>,
+        ours: impl Fn(Tensor<D>) -> Tensor<D>,
+        burns: impl Fn(Tensor<D>) -> Tensor<D>,
+    ) {
+        let run = |f: &dyn Fn(Tensor<D>) -> Tensor<D>| {
+            let x = x.clone().require_grad();
+            let y = f(x.clone());
+            let dims = y.dims();
+            let count = dims.iter().product::<usize>() as i64;
+            let mix = Tensor::<1, burn::tensor::Int>::arange(0..count, &y.device())
+                .float()
+                .mul_scalar(0.37)
+                .sin()
+                .reshape(dims);
+            let loss = (y.clone() * mix).sum();
+            let grads = loss.backward();
+            let grad = |t: &Tensor<D>| t.grad(&grads).expect("gradient").into_data();
+            (
+                y.into_data(),
+                grad(&x),
+                grad(&weight.val()),
+                bias.val().grad(&grads).expect("bias gradient").into_data(),
+            )
+        };
+        let a = run(&ours);
+        let b = run(&burns);
+        let close = |name: &str, a: &TensorData, b: &TensorData| {
+            assert_eq!(a.shape(), b.shape(), "{name} shape");
+            let (a, b) = (a.as_slice::<f32>().unwrap(), b.as_slice::<f32>().unwrap());
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
+            for (i, (p, q)) in a.iter().zip(b).enumerate() {
+                assert!((p - q).abs() <= 2e-5 * scale, "{name}[{i}]: {p} vs {q}");
+            }
+        };
+        close("output", &a.0, &b.0);
+        close("input gradient", &a.1, &b.1);
+        close("weight gradient", &a.2, &b.2);
+        close("bias gradient", &a.3, &b.3);
+    }
+
+    use burn::tensor::TensorData;
+
+    fn input<const D: usize>(shape: [usize; D]) -> Tensor<D> {
+        Tensor::random(shape, Distribution::Uniform(-1.0, 1.0), &device())
+    }
+
+    #[test]
+    fn conv2d_matches_burn_forward_and_gradients() {
+        device().seed(1);
+        for (k, stride, pad, dilation, size) in [
+            (3, 1, 1, 1, (13, 17)),
+            (3, 2, 1, 1, (16, 20)),
+            (7, 2, 3, 1, (19, 23)),
+            (3, 1, 2, 2, (11, 14)),
+            (1, 1, 0, 1, (9, 9)),
+        ] {
+            let conv = Conv2dConfig::new([3, 5], [k, k])
+                .with_stride([stride, stride])
+                .with_dilation([dilation, dilation])
+                .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+                .init(&device());
+            let x = input([2, 3, size.0, size.1]);
+            let bias = conv.bias.clone().unwrap();
+            compare(
+                x,
+                &conv.weight,
+                &bias,
+                |x| conv2d(&conv, x),
+                |x| conv.forward(x),
+            );
+        }
+    }
+
+    #[test]
+    fn conv3d_matches_burn_forward_and_gradients() {
+        device().seed(2);
+        let conv = Conv3dConfig::new([4, 3], [3, 3, 3])
+            .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
+            .init(&device());
+        let bias = conv.bias.clone().unwrap();
+        let x = input([2, 4, 5, 6, 7]);
+        compare(
+            x,
+            &conv.weight,
+            &bias,
+            |x| conv3d(&conv, x),
+            |x| conv.forward(x),
+        );
+    }
+
+    #[test]
+    fn conv_transpose2d_matches_burn_forward_and_gradients() {
+        device().seed(3);
+        for (k, pad, pad_out) in [(4, 1, 0), (3, 1, 1)] {
+            let conv = ConvTranspose2dConfig::new([5, 3], [k, k])
+                .with_stride([2, 2])
+                .with_padding([pad, pad])
+                .with_padding_out([pad_out, pad_out])
+                .init(&device());
+            let bias = conv.bias.clone().unwrap();
+            let x = input([2, 5, 7, 9]);
+            compare(
+                x,
+                &conv.weight,
+                &bias,
+                |x| conv_transpose2d(&conv, x),
+                |x| conv.forward(x),
+            );
+        }
+    }
+
+    #[test]
+    fn other_devices_and_untracked_tensors_use_the_layer_itself() {
+        let device = Device::flex();
+        let conv = Conv2dConfig::new([2, 3], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&device);
+        let x = Tensor::<4>::random([1, 2, 6, 7], Distribution::Default, &device);
+        let (a, b) = (
+            conv2d(&conv, x.clone()).into_data(),
+            conv.forward(x).into_data(),
+        );
+        assert_eq!(a, b);
+    }
+}

@@ -1,0 +1,431 @@
+//! Convolution weight gradients as one matrix product per tile of output rows.
+//!
+//! For a convolution `y = conv(x, w)` (no groups) the weight gradient is
+//! `dw[co, ci, k] = sum over n and output positions p of dy[n, co, p] * x[n, ci, src(p, k)]`,
+//! where `src(p, k) = p * stride - padding + k * dilation` per spatial axis. Written as matrices,
+//! `dw (Co x Ci*K) = dy (Co x P) * cols (P x Ci*K)` with `cols` the unfolded input ("im2col").
+//! The output positions are cut into tiles of whole rows; each tile's columns are unfolded into a
+//! small buffer and multiplied into an accumulator. Tiles run in parallel on the rayon pool, one
+//! accumulator per worker, summed at the end.
+//!
+//! Every spatial shape is handled as 3-D (depth, height, width): 2-D convolutions have depth 1.
+
+use rayon::prelude::*;
+
+/// Largest unfolded tile kept in memory at once, in floats (8 MB).
+const TILE_FLOATS: usize = 2 << 20;
+
+/// Shape and hyper-parameters of one convolution, spatial axes as (depth, height, width).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConvGeometry {
+    /// Batch size.
+    pub batch: usize,
+    /// Channels of the unfolded tensor (`x` for a convolution).
+    pub in_channels: usize,
+    /// Channels of the gradient tensor (`dy` for a convolution).
+    pub out_channels: usize,
+    /// Spatial size of the unfolded tensor.
+    pub input: [usize; 3],
+    /// Spatial size of the gradient tensor.
+    pub output: [usize; 3],
+    /// Kernel size.
+    pub kernel: [usize; 3],
+    /// Stride.
+    pub stride: [usize; 3],
+    /// Padding before the first element on each axis (trailing padding needs no special case:
+    /// positions past the end read zeros).
+    pub padding: [usize; 3],
+    /// Dilation.
+    pub dilation: [usize; 3],
+}
+
+impl ConvGeometry {
+    fn kernel_len(&self) -> usize {
+        self.kernel.iter().product()
+    }
+
+    fn input_len(&self) -> usize {
+        self.input.iter().product()
+    }
+
+    fn output_len(&self) -> usize {
+        self.output.iter().product()
+    }
+
+    /// Number of elements of the weight gradient: `out_channels * in_channels * kernel`.
+    pub fn weight_len(&self) -> usize {
+        self.out_channels * self.in_channels * self.kernel_len()
+    }
+}
+
+/// One tile: batch item, output depth index and a range of output rows.
+#[derive(Debug, Clone, Copy)]
+struct Tile {
+    n: usize,
+    depth: usize,
+    rows: (usize, usize),
+}
+
+/// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
+/// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
+/// (`[batch, out_channels, output...]`), both contiguous.
+pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    weight_grad_tiled(geometry, x, dy, TILE_FLOATS)
+}
+
+/// [`conv_weight_grad`] with unfolded tiles of at most about `tile_floats` values.
+fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize) -> Vec<f32> {
+    assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
+    assert_eq!(
+        dy.len(),
+        g.batch * g.out_channels * g.output_len(),
+        "dy size"
+    );
+    let columns = g.in_channels * g.kernel_len();
+    let [_, out_h, out_w] = g.output;
+    let rows_per_tile = (tile_floats / (columns * out_w).max(1)).clamp(1, out_h.max(1));
+    let mut tiles = Vec::new();
+    for n in 0..g.batch {
+        for depth in 0..g.output[0] {
+            for start in (0..out_h).step_by(rows_per_tile) {
+                tiles.push(Tile {
+                    n,
+                    depth,
+                    rows: (start, (start + rows_per_tile).min(out_h)),
+                });
+            }
+        }
+    }
+    let workers = rayon::current_num_threads().max(1);
+    if tiles.len() < 2 * workers {
+        // Few, large tiles (low resolution, many channels): one accumulator, and the matrix
+        // product itself runs on all workers.
+        let mut acc = vec![0.0f32; g.weight_len()];
+        let mut cols = Vec::new();
+        for tile in &tiles {
+            accumulate_tile(
+                g,
+                x,
+                dy,
+                *tile,
+                &mut cols,
+                &mut acc,
+                gemm::Parallelism::Rayon(0),
+            );
+        }
+        return acc;
+    }
+    let per_worker = tiles.len().div_ceil(workers);
+    tiles
+        .par_chunks(per_worker)
+        .map(|chunk| {
+            let mut acc = vec![0.0f32; g.weight_len()];
+            let mut cols = Vec::new();
+            for tile in chunk {
+                accumulate_tile(
+                    g,
+                    x,
+                    dy,
+                    *tile,
+                    &mut cols,
+                    &mut acc,
+                    gemm::Parallelism::None,
+                );
+            }
+            acc
+        })
+        .reduce_with(|mut a, b| {
+            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+            a
+        })
+        .unwrap_or_else(|| vec![0.0; g.weight_len()])
+}
+
+/// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major).
+fn accumulate_tile(
+    g: &ConvGeometry,
+    x: &[f32],
+    dy: &[f32],
+    tile: Tile,
+    cols: &mut Vec<f32>,
+    acc: &mut [f32],
+    parallelism: gemm::Parallelism,
+) {
+    let out_w = g.output[2];
+    let positions = (tile.rows.1 - tile.rows.0) * out_w;
+    let columns = g.in_channels * g.kernel_len();
+    cols.clear();
+    cols.resize(columns * positions, 0.0);
+    unfold_tile(g, x, tile, positions, cols);
+    let out_len = g.output_len();
+    let first = (tile.depth * g.output[1] + tile.rows.0) * out_w;
+    let dy_tile = &dy[tile.n * g.out_channels * out_len + first..];
+    // SAFETY: dimensions and strides describe in-bounds views: `acc` is Co x columns row-major,
+    // `dy_tile` holds Co rows of `positions` values `out_len` apart, `cols` is columns x
+    // positions row-major (read transposed).
+    unsafe {
+        gemm::gemm(
+            g.out_channels,
+            columns,
+            positions,
+            acc.as_mut_ptr(),
+            1,
+            columns as isize,
+            true,
+            dy_tile.as_ptr(),
+            1,
+            out_len as isize,
+            cols.as_ptr(),
+            positions as isize,
+            1,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// Fills `cols` (`Ci*K` rows of `positions` values) with the input values each output position of
+/// the tile reads, zeros where the kernel falls into the padding.
+fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, positions: usize, cols: &mut [f32]) {
+    let [in_d, in_h, in_w] = g.input;
+    let [kd, kh, kw] = g.kernel;
+    let [sd, sh, sw] = g.stride;
+    let [pd, ph, pw] = g.padding;
+    let [dd, dh, dw] = g.dilation;
+    let out_w = g.output[2];
+    let plane = in_h * in_w;
+    let mut row = 0;
+    for ci in 0..g.in_channels {
+        let channel = &x[(tile.n * g.in_channels + ci) * g.input_len()..][..g.input_len()];
+        for a in 0..kd {
+            let id = (tile.depth * sd + a * dd) as isize - pd as isize;
+            for b in 0..kh {
+                for c in 0..kw {
+                    let dst = &mut cols[row * positions..][..positions];
+                    row += 1;
+                    if id < 0 || id >= in_d as isize {
+                        continue; // already zero
+                    }
+                    let depth_plane = &channel[id as usize * plane..][..plane];
+                    let col_offset = (c * dw) as isize - pw as isize;
+                    for (r, oh) in (tile.rows.0..tile.rows.1).enumerate() {
+                        let ih = (oh * sh + b * dh) as isize - ph as isize;
+                        if ih < 0 || ih >= in_h as isize {
+                            continue;
+                        }
+                        let src = &depth_plane[ih as usize * in_w..][..in_w];
+                        let out = &mut dst[r * out_w..][..out_w];
+                        copy_row(src, out, sw, col_offset);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `out[ow] = src[ow * stride + offset]` where that index is inside `src`; other entries are left
+/// as they are (zero).
+fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
+    let len = src.len() as isize;
+    // First and one-past-last output index whose source is in range.
+    let first = if offset < 0 {
+        ((-offset) as usize).div_ceil(stride)
+    } else {
+        0
+    };
+    let last = if len - 1 - offset < 0 {
+        0
+    } else {
+        (((len - 1 - offset) as usize) / stride + 1).min(out.len())
+    };
+    if first >= last {
+        return;
+    }
+    if stride == 1 {
+        let start = (first as isize + offset) as usize;
+        out[first..last].copy_from_slice(&src[start..start + (last - first)]);
+    } else {
+        for (ow, value) in out.iter_mut().enumerate().take(last).skip(first) {
+            *value = src[(ow as isize * stride as isize + offset) as usize];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition, as nested loops.
+    fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+        let mut dw = vec![0.0f64; g.weight_len()];
+        let k = g.kernel_len();
+        for n in 0..g.batch {
+            for co in 0..g.out_channels {
+                for od in 0..g.output[0] {
+                    for oh in 0..g.output[1] {
+                        for ow in 0..g.output[2] {
+                            let o = (((n * g.out_channels + co) * g.output[0] + od) * g.output[1]
+                                + oh)
+                                * g.output[2]
+                                + ow;
+                            for ci in 0..g.in_channels {
+                                for a in 0..g.kernel[0] {
+                                    for b in 0..g.kernel[1] {
+                                        for c in 0..g.kernel[2] {
+                                            let src = [
+                                                (od * g.stride[0] + a * g.dilation[0]) as isize
+                                                    - g.padding[0] as isize,
+                                                (oh * g.stride[1] + b * g.dilation[1]) as isize
+                                                    - g.padding[1] as isize,
+                                                (ow * g.stride[2] + c * g.dilation[2]) as isize
+                                                    - g.padding[2] as isize,
+                                            ];
+                                            if (0..3).any(|i| {
+                                                src[i] < 0 || src[i] >= g.input[i] as isize
+                                            }) {
+                                                continue;
+                                            }
+                                            let xi = (((n * g.in_channels + ci) * g.input[0]
+                                                + src[0] as usize)
+                                                * g.input[1]
+                                                + src[1] as usize)
+                                                * g.input[2]
+                                                + src[2] as usize;
+                                            let wi = (co * g.in_channels + ci) * k
+                                                + (a * g.kernel[1] + b) * g.kernel[2]
+                                                + c;
+                                            dw[wi] += dy[o] as f64 * x[xi] as f64;
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        dw.into_iter().map(|v| v as f32).collect()
+    }
+
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        let mut state = seed.wrapping_mul(2_654_435_761).wrapping_add(12345);
+        (0..len)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                (state % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn output_size(input: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
+        (input + 2 * p - d * (k - 1) - 1) / s + 1
+    }
+
+    fn check(g: ConvGeometry) {
+        check_tiled(g, TILE_FLOATS)
+    }
+
+    fn check_tiled(g: ConvGeometry, tile_floats: usize) {
+        let x = values(g.batch * g.in_channels * g.input_len(), 1);
+        let dy = values(g.batch * g.out_channels * g.output_len(), 2);
+        let fast = weight_grad_tiled(&g, &x, &dy, tile_floats);
+        let slow = naive(&g, &x, &dy);
+        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "{g:?}: element {i}: {a} vs {b}"
+            );
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn geometry_2d(
+        batch: usize,
+        cin: usize,
+        cout: usize,
+        (h, w): (usize, usize),
+        k: usize,
+        s: usize,
+        p: usize,
+        d: usize,
+    ) -> ConvGeometry {
+        ConvGeometry {
+            batch,
+            in_channels: cin,
+            out_channels: cout,
+            input: [1, h, w],
+            output: [1, output_size(h, k, s, p, d), output_size(w, k, s, p, d)],
+            kernel: [1, k, k],
+            stride: [1, s, s],
+            padding: [0, p, p],
+            dilation: [1, d, d],
+        }
+    }
+
+    #[test]
+    fn matches_the_definition_for_2d_convolutions() {
+        check(geometry_2d(1, 3, 4, (9, 11), 3, 1, 1, 1));
+        check(geometry_2d(2, 5, 3, (12, 10), 3, 2, 1, 1));
+        check(geometry_2d(1, 4, 6, (13, 17), 7, 2, 3, 1));
+        check(geometry_2d(2, 3, 2, (10, 12), 3, 1, 2, 2));
+        check(geometry_2d(1, 6, 5, (8, 8), 1, 1, 0, 1));
+        check(geometry_2d(2, 2, 3, (11, 9), 4, 2, 1, 1));
+    }
+
+    #[test]
+    fn matches_the_definition_for_3d_convolutions() {
+        let g = ConvGeometry {
+            batch: 2,
+            in_channels: 3,
+            out_channels: 4,
+            input: [5, 6, 7],
+            output: [5, 6, 7],
+            kernel: [3, 3, 3],
+            stride: [1, 1, 1],
+            padding: [1, 1, 1],
+            dilation: [1, 1, 1],
+        };
+        check(g.clone());
+        check(ConvGeometry {
+            output: [3, 3, 4],
+            stride: [2, 2, 2],
+            ..g
+        });
+    }
+
+    #[test]
+    fn many_tiles_and_workers_sum_to_the_same_result() {
+        // Tiles of a few rows: the rows are cut into many tiles, summed by several workers,
+        // including a last tile shorter than the others.
+        check_tiled(geometry_2d(3, 2, 3, (40, 33), 3, 1, 1, 1), 18 * 33 * 3);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| check_tiled(geometry_2d(2, 3, 2, (31, 20), 3, 2, 1, 1), 27 * 10));
+        check_tiled(geometry_2d(1, 2, 2, (9, 9), 3, 1, 1, 1), 1);
+    }
+
+    #[test]
+    fn copy_row_handles_offsets_and_strides() {
+        let src = [1.0, 2.0, 3.0, 4.0, 5.0];
+        let mut out = [0.0; 5];
+        copy_row(&src, &mut out, 1, -1);
+        assert_eq!(out, [0.0, 1.0, 2.0, 3.0, 4.0]);
+        let mut out = [0.0; 5];
+        copy_row(&src, &mut out, 1, 2);
+        assert_eq!(out, [3.0, 4.0, 5.0, 0.0, 0.0]);
+        let mut out = [0.0; 3];
+        copy_row(&src, &mut out, 2, -1);
+        assert_eq!(out, [0.0, 2.0, 4.0]);
+        let mut out = [0.0; 2];
+        copy_row(&src, &mut out, 3, 7);
+        assert_eq!(out, [0.0, 0.0]);
+    }
+}
