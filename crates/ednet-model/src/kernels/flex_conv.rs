@@ -1,12 +1,23 @@
-//! The autodiff operations behind [`super`]: Burn's forward and input-gradient kernels on
-//! burn-flex, with the weight gradient from [`weight_grad`](super::weight_grad).
+//! The burn-flex operations behind [`super`]: forward passes and input gradients with
+//! [`conv_forward`](super::conv_forward), weight gradients with
+//! [`weight_grad`](super::weight_grad), recorded as autodiff operations on autodiff tensors.
 //!
-//! Each entry point returns the caller's input tensor in `Err` when it does not apply, so that
-//! the caller can run the layer's own `forward` on it.
+//! Every map here is a plain convolution of some tensor with some kernel:
+//! - a convolution's forward, and a transposed convolution's input gradient (the adjoint of a
+//!   transposed convolution is the convolution with the same kernel, stride and padding);
+//! - at stride 1, a transposed convolution's forward and a convolution's input gradient: the
+//!   convolution with the kernel's two channel axes swapped and its taps flipped, padded by
+//!   `dilation * (k - 1) - padding`.
+//!
+//! Only the strided transposed cases (a transposed convolution's forward, a convolution's input
+//! gradient) stay with Burn's kernels.
+//!
+//! Each entry point returns the caller's input tensor in `Err` when it does not apply (another
+//! backend, a dtype other than f32), so that the caller can run the layer's own `forward`.
 #![allow(clippy::result_large_err)]
 
 use burn::backend::TensorMetadata;
-use burn::backend::ops::ModuleOps;
+use burn::backend::ops::{FloatTensorOps, ModuleOps};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
@@ -18,39 +29,204 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
+use super::conv_forward::conv_forward;
 use super::weight_grad::{ConvGeometry, conv_weight_grad};
 
 /// The autodiff backend these operations are written for.
 type Ad = Autodiff<Flex>;
 type AdTensor = FloatTensor<Ad>;
 
-/// Both tensors as burn-flex autodiff primitives, or `x` back when either is not one.
-fn primitives<const D: usize>(
-    x: Tensor<D>,
-    weight: Tensor<D>,
-) -> Result<(AdTensor, AdTensor), Tensor<D>> {
-    let Ok(xp) = x.clone().try_into_primitive::<Ad>() else {
-        return Err(x);
-    };
-    let Ok(wp) = weight.try_into_primitive::<Ad>() else {
-        return Err(x);
-    };
-    if xp.primitive().dtype() != DType::F32 || wp.primitive().dtype() != DType::F32 {
-        return Err(x);
-    }
-    Ok((xp, wp))
+/// Stride, padding (before, after) and dilation of a convolution, spatial axes as (depth,
+/// height, width).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Hyper {
+    stride: [usize; 3],
+    padding: [(usize, usize); 3],
+    dilation: [usize; 3],
 }
 
-/// A 2-D convolution without bias; `Err(x)` when the tensors are not burn-flex autodiff f32
-/// tensors.
+impl Hyper {
+    fn of_conv<const N: usize>(options: &ConvOptions<N>) -> Self {
+        Hyper {
+            stride: lift(options.stride, 1),
+            padding: lift(options.padding, (0, 0)),
+            dilation: lift(options.dilation, 1),
+        }
+    }
+
+    /// The convolution that computes the adjoint of a transposed convolution (its input
+    /// gradient) with the same kernel.
+    fn of_transpose_adjoint(options: &ConvTransposeOptions<2>) -> Self {
+        Hyper {
+            stride: lift(options.stride, 1),
+            padding: lift(options.padding.map(|p| (p, p)), (0, 0)),
+            dilation: lift(options.dilation, 1),
+        }
+    }
+
+    /// At stride 1, the convolution with the swapped and flipped kernel that computes the
+    /// transpose of this one (`extra_after`: a transposed convolution's output padding);
+    /// `None` when strided or when a padding exceeds the kernel's reach.
+    fn flipped(&self, kernel: [usize; 3], extra_after: [usize; 3]) -> Option<Self> {
+        if self.stride != [1, 1, 1] {
+            return None;
+        }
+        let mut padding = [(0, 0); 3];
+        for axis in 0..3 {
+            let reach = self.dilation[axis] * (kernel[axis] - 1);
+            padding[axis] = (
+                reach.checked_sub(self.padding[axis].0)?,
+                (reach + extra_after[axis]).checked_sub(self.padding[axis].1)?,
+            );
+        }
+        Some(Hyper { padding, ..*self })
+    }
+}
+
+/// The last `N` of three axes' values taken from `values`, the others `fill`.
+fn lift<T: Copy, const N: usize>(values: [T; N], fill: T) -> [T; 3] {
+    let mut out = [fill; 3];
+    out[3 - N..].copy_from_slice(&values);
+    out
+}
+
+/// Spatial sizes of a 4-D or 5-D shape as (depth, height, width).
+fn spatial(shape: &Shape) -> [usize; 3] {
+    match shape.num_dims() {
+        4 => [1, shape[2], shape[3]],
+        _ => [shape[2], shape[3], shape[4]],
+    }
+}
+
+/// The geometry of convolving `x` (shape `x`) with a kernel `[out, in, k...]` of shape `w`.
+fn geometry(x: &Shape, w: &Shape, h: &Hyper) -> Option<ConvGeometry> {
+    let input = spatial(x);
+    let kernel = spatial(w);
+    let mut output = [0; 3];
+    for axis in 0..3 {
+        let padded = input[axis] + h.padding[axis].0 + h.padding[axis].1;
+        let reach = h.dilation[axis] * (kernel[axis] - 1) + 1;
+        output[axis] = padded.checked_sub(reach)? / h.stride[axis] + 1;
+    }
+    Some(ConvGeometry {
+        batch: x[0],
+        in_channels: x[1],
+        out_channels: w[0],
+        input,
+        output,
+        kernel,
+        stride: h.stride,
+        padding: h.padding.map(|p| p.0),
+        dilation: h.dilation,
+    })
+}
+
+/// `x` convolved with `w` (`[out, in, k...]`): the output of [`conv_forward`].
+fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper) -> FlexTensor {
+    let g = geometry(&x.shape(), &w.shape(), h).expect("kernel larger than the padded input");
+    let (xc, wc) = (x.to_contiguous(), w.to_contiguous());
+    let y = conv_forward(
+        &g,
+        xc.as_slice::<f32>().expect("contiguous f32"),
+        wc.as_slice::<f32>().expect("contiguous f32"),
+    );
+    let mut shape = vec![g.batch, g.out_channels];
+    shape.extend_from_slice(if x.shape().num_dims() == 4 {
+        &g.output[1..]
+    } else {
+        &g.output[..]
+    });
+    FlexTensor::from_data(TensorData::new(y, shape))
+}
+
+/// `weight` with its two channel axes swapped and its taps flipped on every spatial axis.
+fn swap_and_flip(weight: FlexTensor) -> FlexTensor {
+    let axes: Vec<usize> = (2..weight.shape().num_dims()).collect();
+    let swapped = Flex::float_swap_dims(weight, 0, 1);
+    Flex::float_flip(swapped, &axes).to_contiguous()
+}
+
+/// The kernel size of a `[a, b, k...]` weight as (depth, height, width).
+fn kernel_of(weight: &FlexTensor) -> [usize; 3] {
+    spatial(&weight.shape())
+}
+
+/// A convolution's forward.
+fn conv_nd_forward<const N: usize>(
+    x: FlexTensor,
+    weight: FlexTensor,
+    options: ConvOptions<N>,
+) -> FlexTensor {
+    convolve(&x, &weight, &Hyper::of_conv(&options))
+}
+
+/// A transposed convolution's forward: a convolution at stride 1, Burn's own when strided.
+fn transposed_forward(
+    x: FlexTensor,
+    weight: FlexTensor,
+    options: ConvTransposeOptions<2>,
+) -> FlexTensor {
+    let adjoint = Hyper::of_transpose_adjoint(&options);
+    let extra = lift(options.padding_out, 0);
+    match adjoint.flipped(kernel_of(&weight), extra) {
+        Some(h) => convolve(&x, &swap_and_flip(weight), &h),
+        None => Flex::conv_transpose2d(x, weight, None, options),
+    }
+}
+
+/// Both tensors as burn-flex tensors of f32: plain ones, or autodiff ones.
+enum Operands {
+    Plain(FlexTensor, FlexTensor),
+    Tracked(AdTensor, AdTensor),
+}
+
+/// The operands, or `x` back when either is not an f32 burn-flex tensor (plain or autodiff with
+/// the default checkpointing).
+fn operands<const D: usize>(x: Tensor<D>, weight: Tensor<D>) -> Result<Operands, Tensor<D>> {
+    let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
+    if let (Ok(xp), Ok(wp)) = (
+        x.clone().try_into_primitive::<Flex>(),
+        weight.clone().try_into_primitive::<Flex>(),
+    ) {
+        return if is_f32(&xp) && is_f32(&wp) {
+            Ok(Operands::Plain(xp, wp))
+        } else {
+            Err(x)
+        };
+    }
+    match (
+        x.clone().try_into_primitive::<Ad>(),
+        weight.try_into_primitive::<Ad>(),
+    ) {
+        (Ok(xp), Ok(wp)) if is_f32(xp.primitive()) && is_f32(wp.primitive()) => {
+            Ok(Operands::Tracked(xp, wp))
+        }
+        _ => Err(x),
+    }
+}
+
+/// Runs `forward` on the operands, recording backward `B` for autodiff ones.
+fn apply<B: ConvBackward, const D: usize>(
+    x: Tensor<D>,
+    weight: Tensor<D>,
+    options: B::Options,
+    forward: fn(FlexTensor, FlexTensor, B::Options) -> FlexTensor,
+) -> Result<Tensor<D>, Tensor<D>> {
+    Ok(match operands(x, weight)? {
+        Operands::Plain(x, w) => Tensor::from_primitive::<Flex>(forward(x, w, options)),
+        Operands::Tracked(x, w) => {
+            Tensor::from_primitive::<Ad>(record::<B>(x, w, options, forward))
+        }
+    })
+}
+
+/// A 2-D convolution without bias; `Err(x)` when the tensors are not burn-flex f32 tensors.
 pub(super) fn conv2d(
     x: Tensor<4>,
     weight: Tensor<4>,
     options: ConvOptions<2>,
 ) -> Result<Tensor<4>, Tensor<4>> {
-    let (x, weight) = primitives(x, weight)?;
-    let out = record::<Conv2dBackward>(x, weight, options, |x, w, o| Flex::conv2d(x, w, None, o));
-    Ok(Tensor::from_primitive::<Ad>(out))
+    apply::<Conv2dBackward, 4>(x, weight, options, conv_nd_forward::<2>)
 }
 
 /// A 3-D convolution without bias; `Err(x)` as for [`conv2d`].
@@ -59,9 +235,7 @@ pub(super) fn conv3d(
     weight: Tensor<5>,
     options: ConvOptions<3>,
 ) -> Result<Tensor<5>, Tensor<5>> {
-    let (x, weight) = primitives(x, weight)?;
-    let out = record::<Conv3dBackward>(x, weight, options, |x, w, o| Flex::conv3d(x, w, None, o));
-    Ok(Tensor::from_primitive::<Ad>(out))
+    apply::<Conv3dBackward, 5>(x, weight, options, conv_nd_forward::<3>)
 }
 
 /// A 2-D transposed convolution without bias; `Err(x)` as for [`conv2d`].
@@ -70,11 +244,7 @@ pub(super) fn conv_transpose2d(
     weight: Tensor<4>,
     options: ConvTransposeOptions<2>,
 ) -> Result<Tensor<4>, Tensor<4>> {
-    let (x, weight) = primitives(x, weight)?;
-    let out = record::<ConvTranspose2dBackward>(x, weight, options, |x, w, o| {
-        Flex::conv_transpose2d(x, w, None, o)
-    });
-    Ok(Tensor::from_primitive::<Ad>(out))
+    apply::<ConvTranspose2dBackward, 4>(x, weight, options, transposed_forward)
 }
 
 /// A backward step of a two-input (x, weight) operation whose options are `Self::Options`.
@@ -120,70 +290,73 @@ fn saved<S>(
     (x, weight, grad)
 }
 
-/// The weight gradient from [`conv_weight_grad`]: `source` is the unfolded tensor, `grad` the
-/// one playing the output gradient, `geometry` their shapes.
-fn weight_grad(
-    source: &FlexTensor,
-    grad: &FlexTensor,
-    geometry: &ConvGeometry,
-    shape: Shape,
-) -> FlexTensor {
-    let source = source.to_contiguous();
-    let grad = grad.to_contiguous();
+/// The weight gradient from [`conv_weight_grad`]: `source` is the unfolded tensor and `grad` the
+/// one playing the output gradient of the convolution `h`; `shape` is the weight's.
+fn weight_grad(source: &FlexTensor, grad: &FlexTensor, h: &Hyper, shape: Shape) -> FlexTensor {
+    let (ss, gs) = (source.shape(), grad.shape());
+    let geometry = ConvGeometry {
+        batch: ss[0],
+        in_channels: ss[1],
+        out_channels: gs[1],
+        input: spatial(&ss),
+        output: spatial(&gs),
+        kernel: spatial(&shape),
+        stride: h.stride,
+        padding: h.padding.map(|p| p.0),
+        dilation: h.dilation,
+    };
+    let (source, grad) = (source.to_contiguous(), grad.to_contiguous());
     let values = conv_weight_grad(
-        geometry,
+        &geometry,
         source.as_slice::<f32>().expect("contiguous f32"),
         grad.as_slice::<f32>().expect("contiguous f32"),
     );
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 
-/// Spatial sizes of a 4-D or 5-D shape as (depth, height, width).
-fn spatial(shape: &Shape) -> [usize; 3] {
-    match shape.num_dims() {
-        4 => [1, shape[2], shape[3]],
-        _ => [shape[2], shape[3], shape[4]],
-    }
-}
-
-/// The last `N` of three axes' values filled from `values`, the others `fill`.
-fn lift<const N: usize>(values: [usize; N], fill: usize) -> [usize; 3] {
-    let mut out = [fill; 3];
-    out[3 - N..].copy_from_slice(&values);
-    out
-}
-
-/// Geometry of a convolution of `x` giving `dy` with `weight`'s kernel.
-fn conv_geometry<const N: usize>(
-    x: &Shape,
-    dy: &Shape,
-    weight: &Shape,
-    options: &ConvOptions<N>,
-) -> ConvGeometry {
-    ConvGeometry {
-        batch: x[0],
-        in_channels: x[1],
-        out_channels: dy[1],
-        input: spatial(x),
-        output: spatial(dy),
-        kernel: spatial(weight),
-        stride: lift(options.stride, 1),
-        padding: lift(options.padding.map(|p| p.0), 0),
-        dilation: lift(options.dilation, 1),
+/// A convolution's input gradient: at stride 1 a convolution of `grad` with the swapped and
+/// flipped kernel, Burn's own otherwise.
+fn conv_input_grad<const N: usize>(
+    x: FlexTensor,
+    weight: FlexTensor,
+    grad: FlexTensor,
+    options: ConvOptions<N>,
+) -> FlexTensor {
+    match Hyper::of_conv(&options).flipped(kernel_of(&weight), [0; 3]) {
+        Some(h) => convolve(&grad, &swap_and_flip(weight), &h),
+        None if N == 2 => {
+            let options = ConvOptions::<2>::new_with_padding(
+                [options.stride[N - 2], options.stride[N - 1]],
+                [options.padding[N - 2], options.padding[N - 1]],
+                [options.dilation[N - 2], options.dilation[N - 1]],
+                options.groups,
+            );
+            Flex::conv2d_x_backward(x, weight, grad, options)
+        }
+        None => {
+            let lifted = |v: [usize; N]| lift(v, 1);
+            let options = ConvOptions::<3>::new_with_padding(
+                lifted(options.stride),
+                lift(options.padding, (0, 0)),
+                lifted(options.dilation),
+                options.groups,
+            );
+            Flex::conv3d_x_backward(x, weight, grad, options)
+        }
     }
 }
 
 macro_rules! conv_backward {
-    ($name:ident, $options:ty, $x_backward:ident) => {
+    ($name:ident, $n:literal) => {
         #[derive(Debug, Default)]
         struct $name;
 
         impl ConvBackward for $name {
-            type Options = $options;
+            type Options = ConvOptions<$n>;
         }
 
         impl Backward<Flex, 2> for $name {
-            type State = (NodeId, NodeId, $options);
+            type State = (NodeId, NodeId, ConvOptions<$n>);
 
             fn backward(
                 self,
@@ -195,21 +368,20 @@ macro_rules! conv_backward {
                 let [x_node, weight_node] = ops.parents;
                 let options = ops.state.2;
                 if let Some(node) = weight_node {
-                    let geometry =
-                        conv_geometry(&x.shape(), &grad.shape(), &weight.shape(), &options);
-                    let dw = weight_grad(&x, &grad, &geometry, weight.shape());
+                    let h = Hyper::of_conv(&options);
+                    let dw = weight_grad(&x, &grad, &h, weight.shape());
                     grads.register::<Flex>(node.id, dw);
                 }
                 if let Some(node) = x_node {
-                    grads.register::<Flex>(node.id, Flex::$x_backward(x, weight, grad, options));
+                    grads.register::<Flex>(node.id, conv_input_grad(x, weight, grad, options));
                 }
             }
         }
     };
 }
 
-conv_backward!(Conv2dBackward, ConvOptions<2>, conv2d_x_backward);
-conv_backward!(Conv3dBackward, ConvOptions<3>, conv3d_x_backward);
+conv_backward!(Conv2dBackward, 2);
+conv_backward!(Conv3dBackward, 3);
 
 #[derive(Debug, Default)]
 struct ConvTranspose2dBackward;
@@ -229,30 +401,15 @@ impl Backward<Flex, 2> for ConvTranspose2dBackward {
     ) {
         let (x, weight, grad) = saved(&ops, grads, checkpointer);
         let [x_node, weight_node] = ops.parents;
-        let options = ops.state.2;
+        let adjoint = Hyper::of_transpose_adjoint(&ops.state.2);
         if let Some(node) = weight_node {
-            // The adjoint of a transposed convolution is a convolution of the output gradient
-            // with the same kernel, stride, padding and dilation: its "output" is x.
-            let (xs, gs) = (x.shape(), grad.shape());
-            let geometry = ConvGeometry {
-                batch: xs[0],
-                in_channels: gs[1],
-                out_channels: xs[1],
-                input: spatial(&gs),
-                output: spatial(&xs),
-                kernel: spatial(&weight.shape()),
-                stride: lift(options.stride, 1),
-                padding: lift(options.padding, 0),
-                dilation: lift(options.dilation, 1),
-            };
-            let dw = weight_grad(&grad, &x, &geometry, weight.shape());
+            // The adjoint convolution maps the output gradient to x: its weight gradient,
+            // with the output gradient unfolded, is this layer's.
+            let dw = weight_grad(&grad, &x, &adjoint, weight.shape());
             grads.register::<Flex>(node.id, dw);
         }
         if let Some(node) = x_node {
-            grads.register::<Flex>(
-                node.id,
-                Flex::conv_transpose2d_x_backward(weight, grad, options),
-            );
+            grads.register::<Flex>(node.id, convolve(&grad, &weight, &adjoint));
         }
     }
 }

@@ -8,8 +8,11 @@
 //! Burn's own kernels. On every other backend, and for grouped convolutions, they call the
 //! layer's own `forward` (so do layers with `Same` or `Valid` padding: EDNet's are explicit).
 
+pub mod conv_forward;
 #[cfg(feature = "flex")]
 mod flex_conv;
+#[cfg(test)]
+mod test_support;
 pub mod weight_grad;
 
 use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose2d};
@@ -190,9 +193,9 @@ mod tests {
     #[test]
     fn conv_transpose2d_matches_burn_forward_and_gradients() {
         device().seed(3);
-        for (k, pad, pad_out) in [(4, 1, 0), (3, 1, 1)] {
+        for (k, stride, pad, pad_out) in [(4, 2, 1, 0), (3, 2, 1, 1), (3, 1, 1, 0), (5, 1, 1, 0)] {
             let conv = ConvTranspose2dConfig::new([5, 3], [k, k])
-                .with_stride([2, 2])
+                .with_stride([stride, stride])
                 .with_padding([pad, pad])
                 .with_padding_out([pad_out, pad_out])
                 .init(&device());
@@ -208,17 +211,76 @@ mod tests {
         }
     }
 
+    fn assert_close<const D: usize>(what: &str, ours: Tensor<D>, burns: Tensor<D>) {
+        let (ours, burns) = (ours.into_data(), burns.into_data());
+        assert_eq!(ours.shape(), burns.shape(), "{what}");
+        let (a, b) = (
+            ours.as_slice::<f32>().unwrap(),
+            burns.as_slice::<f32>().unwrap(),
+        );
+        for (i, (p, q)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (p - q).abs() <= 1e-5 * (1.0 + q.abs()),
+                "{what} [{i}]: {p} vs {q}"
+            );
+        }
+    }
+
     #[test]
-    fn other_devices_and_untracked_tensors_use_the_layer_itself() {
+    fn inference_on_plain_tensors_matches_burn() {
         let device = Device::flex();
-        let conv = Conv2dConfig::new([2, 3], [3, 3])
+        for (k, stride, pad) in [(3, 1, 1), (3, 2, 1), (7, 2, 3), (1, 1, 0), (3, 1, 0)] {
+            let conv = Conv2dConfig::new([4, 6], [k, k])
+                .with_stride([stride, stride])
+                .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
+                .init(&device);
+            let x = Tensor::<4>::random([2, 4, 13, 11], Distribution::Default, &device);
+            assert_close("conv2d", conv2d(&conv, x.clone()), conv.forward(x));
+        }
+        for (k, stride, pad, pad_out) in [
+            (3, 1, 1, 0),
+            (3, 1, 0, 0),
+            (1, 1, 0, 0),
+            (5, 1, 2, 0),
+            (4, 2, 1, 0),
+            (3, 2, 1, 1),
+        ] {
+            let conv = ConvTranspose2dConfig::new([4, 6], [k, k])
+                .with_stride([stride, stride])
+                .with_padding([pad, pad])
+                .with_padding_out([pad_out, pad_out])
+                .init(&device);
+            let x = Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device);
+            assert_close(
+                "transposed",
+                conv_transpose2d(&conv, x.clone()),
+                conv.forward(x),
+            );
+        }
+        let conv = Conv3dConfig::new([3, 2], [3, 3, 3])
+            .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
+            .init(&device);
+        let x = Tensor::<5>::random([1, 3, 4, 6, 5], Distribution::Default, &device);
+        assert_close("conv3d", conv3d(&conv, x.clone()), conv.forward(x));
+    }
+
+    #[test]
+    fn grouped_and_same_padded_layers_run_as_burn_runs_them() {
+        let device = Device::flex();
+        let grouped = Conv2dConfig::new([4, 6], [3, 3])
+            .with_groups(2)
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device);
-        let x = Tensor::<4>::random([1, 2, 6, 7], Distribution::Default, &device);
-        let (a, b) = (
-            conv2d(&conv, x.clone()).into_data(),
-            conv.forward(x).into_data(),
-        );
-        assert_eq!(a, b);
+        let same = Conv2dConfig::new([4, 6], [3, 3])
+            .with_padding(PaddingConfig2d::Same)
+            .init(&device);
+        let x = Tensor::<4>::random([1, 4, 6, 7], Distribution::Default, &device);
+        for conv in [grouped, same] {
+            let (a, b) = (
+                conv2d(&conv, x.clone()).into_data(),
+                conv.forward(x.clone()).into_data(),
+            );
+            assert_eq!(a, b);
+        }
     }
 }

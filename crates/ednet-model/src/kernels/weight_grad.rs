@@ -13,7 +13,7 @@
 use rayon::prelude::*;
 
 /// Largest unfolded tile kept in memory at once, in floats (8 MB).
-const TILE_FLOATS: usize = 2 << 20;
+pub(super) const TILE_FLOATS: usize = 2 << 20;
 
 /// Shape and hyper-parameters of one convolution, spatial axes as (depth, height, width).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -40,15 +40,15 @@ pub struct ConvGeometry {
 }
 
 impl ConvGeometry {
-    fn kernel_len(&self) -> usize {
+    pub(super) fn kernel_len(&self) -> usize {
         self.kernel.iter().product()
     }
 
-    fn input_len(&self) -> usize {
+    pub(super) fn input_len(&self) -> usize {
         self.input.iter().product()
     }
 
-    fn output_len(&self) -> usize {
+    pub(super) fn output_len(&self) -> usize {
         self.output.iter().product()
     }
 
@@ -60,10 +60,43 @@ impl ConvGeometry {
 
 /// One tile: batch item, output depth index and a range of output rows.
 #[derive(Debug, Clone, Copy)]
-struct Tile {
-    n: usize,
-    depth: usize,
-    rows: (usize, usize),
+pub(super) struct Tile {
+    pub(super) n: usize,
+    pub(super) depth: usize,
+    pub(super) rows: (usize, usize),
+}
+
+impl Tile {
+    /// Number of output positions in the tile.
+    pub(super) fn positions(&self, g: &ConvGeometry) -> usize {
+        (self.rows.1 - self.rows.0) * g.output[2]
+    }
+
+    /// Index of the tile's first output position within one output channel.
+    pub(super) fn first(&self, g: &ConvGeometry) -> usize {
+        (self.depth * g.output[1] + self.rows.0) * g.output[2]
+    }
+}
+
+/// The output positions cut into tiles of whole rows whose unfolded columns hold at most about
+/// `tile_floats` values (at least one row each).
+pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
+    let columns = g.in_channels * g.kernel_len();
+    let [_, out_h, out_w] = g.output;
+    let rows_per_tile = (tile_floats / (columns * out_w).max(1)).clamp(1, out_h.max(1));
+    let mut tiles = Vec::new();
+    for n in 0..g.batch {
+        for depth in 0..g.output[0] {
+            for start in (0..out_h).step_by(rows_per_tile) {
+                tiles.push(Tile {
+                    n,
+                    depth,
+                    rows: (start, (start + rows_per_tile).min(out_h)),
+                });
+            }
+        }
+    }
+    tiles
 }
 
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
@@ -81,21 +114,7 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
         g.batch * g.out_channels * g.output_len(),
         "dy size"
     );
-    let columns = g.in_channels * g.kernel_len();
-    let [_, out_h, out_w] = g.output;
-    let rows_per_tile = (tile_floats / (columns * out_w).max(1)).clamp(1, out_h.max(1));
-    let mut tiles = Vec::new();
-    for n in 0..g.batch {
-        for depth in 0..g.output[0] {
-            for start in (0..out_h).step_by(rows_per_tile) {
-                tiles.push(Tile {
-                    n,
-                    depth,
-                    rows: (start, (start + rows_per_tile).min(out_h)),
-                });
-            }
-        }
-    }
+    let tiles = tiles(g, tile_floats);
     let workers = rayon::current_num_threads().max(1);
     if tiles.len() < 2 * workers {
         // Few, large tiles (low resolution, many channels): one accumulator, and the matrix
@@ -151,14 +170,11 @@ fn accumulate_tile(
     acc: &mut [f32],
     parallelism: gemm::Parallelism,
 ) {
-    let out_w = g.output[2];
-    let positions = (tile.rows.1 - tile.rows.0) * out_w;
+    let positions = tile.positions(g);
     let columns = g.in_channels * g.kernel_len();
-    cols.clear();
-    cols.resize(columns * positions, 0.0);
-    unfold_tile(g, x, tile, positions, cols);
+    unfold_tile(g, x, tile, cols);
     let out_len = g.output_len();
-    let first = (tile.depth * g.output[1] + tile.rows.0) * out_w;
+    let first = tile.first(g);
     let dy_tile = &dy[tile.n * g.out_channels * out_len + first..];
     // SAFETY: dimensions and strides describe in-bounds views: `acc` is Co x columns row-major,
     // `dy_tile` holds Co rows of `positions` values `out_len` apart, `cols` is columns x
@@ -188,9 +204,12 @@ fn accumulate_tile(
     }
 }
 
-/// Fills `cols` (`Ci*K` rows of `positions` values) with the input values each output position of
-/// the tile reads, zeros where the kernel falls into the padding.
-fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, positions: usize, cols: &mut [f32]) {
+/// Fills `cols` (resized to `Ci*K` rows of the tile's positions) with the input values each
+/// output position of the tile reads, zeros where the kernel falls into the padding.
+pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Vec<f32>) {
+    let positions = tile.positions(g);
+    cols.clear();
+    cols.resize(g.in_channels * g.kernel_len() * positions, 0.0);
     let [in_d, in_h, in_w] = g.input;
     let [kd, kh, kw] = g.kernel;
     let [sd, sh, sw] = g.stride;
@@ -258,6 +277,7 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::test_support::{geometry_2d, values};
 
     /// The definition, as nested loops.
     fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
@@ -311,22 +331,6 @@ mod tests {
         dw.into_iter().map(|v| v as f32).collect()
     }
 
-    fn values(len: usize, seed: u32) -> Vec<f32> {
-        let mut state = seed.wrapping_mul(2_654_435_761).wrapping_add(12345);
-        (0..len)
-            .map(|_| {
-                state ^= state << 13;
-                state ^= state >> 17;
-                state ^= state << 5;
-                (state % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect()
-    }
-
-    fn output_size(input: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
-        (input + 2 * p - d * (k - 1) - 1) / s + 1
-    }
-
     fn check(g: ConvGeometry) {
         check_tiled(g, TILE_FLOATS)
     }
@@ -341,30 +345,6 @@ mod tests {
                 (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
                 "{g:?}: element {i}: {a} vs {b}"
             );
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn geometry_2d(
-        batch: usize,
-        cin: usize,
-        cout: usize,
-        (h, w): (usize, usize),
-        k: usize,
-        s: usize,
-        p: usize,
-        d: usize,
-    ) -> ConvGeometry {
-        ConvGeometry {
-            batch,
-            in_channels: cin,
-            out_channels: cout,
-            input: [1, h, w],
-            output: [1, output_size(h, k, s, p, d), output_size(w, k, s, p, d)],
-            kernel: [1, k, k],
-            stride: [1, s, s],
-            padding: [0, p, p],
-            dilation: [1, d, d],
         }
     }
 

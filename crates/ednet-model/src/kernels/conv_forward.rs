@@ -1,0 +1,183 @@
+//! Convolution forward as tiled im2col + one matrix product per tile (no layout conversion):
+//! `y[n, :, tile] = w (Co x Ci*K) * cols(tile) (Ci*K x positions)`, written straight into the
+//! output. Tiles run in parallel on the rayon pool when there are enough of them; otherwise the
+//! matrix product itself is parallel. The same geometry conventions as
+//! [`weight_grad`](super::weight_grad).
+
+use rayon::prelude::*;
+
+use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, unfold_tile};
+
+/// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
+/// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
+pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
+    forward_tiled(geometry, x, w, TILE_FLOATS)
+}
+
+/// [`conv_forward`] with unfolded tiles of at most about `tile_floats` values.
+fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> Vec<f32> {
+    assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
+    assert_eq!(w.len(), g.weight_len(), "weight size");
+    let mut y = vec![0.0f32; g.batch * g.out_channels * g.output_len()];
+    let tiles = tiles(g, tile_floats);
+    let out = OutPtr(y.as_mut_ptr());
+    let workers = rayon::current_num_threads().max(1);
+    if tiles.len() < 2 * workers {
+        let mut cols = Vec::new();
+        for tile in &tiles {
+            // SAFETY: one tile at a time writes its own part of `y`.
+            unsafe { tile_product(g, x, w, *tile, &mut cols, out, gemm::Parallelism::Rayon(0)) };
+        }
+    } else {
+        tiles.par_iter().for_each_init(Vec::new, |cols, tile| {
+            // SAFETY: tiles cover disjoint output positions, so each writes a disjoint part.
+            unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None) };
+        });
+    }
+    y
+}
+
+/// The output buffer, shared by tiles that write disjoint parts of it.
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+
+// SAFETY: only used to write disjoint regions from different threads.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+/// Writes `w * cols(tile)` into the tile's output positions of every output channel.
+///
+/// # Safety
+/// `out` must point to the output buffer of `g`, and no other thread may write the same tile.
+unsafe fn tile_product(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    tile: Tile,
+    cols: &mut Vec<f32>,
+    out: OutPtr,
+    parallelism: gemm::Parallelism,
+) {
+    let positions = tile.positions(g);
+    let columns = g.in_channels * g.kernel_len();
+    unfold_tile(g, x, tile, cols);
+    let out_len = g.output_len();
+    let offset = tile.n * g.out_channels * out_len + tile.first(g);
+    // SAFETY: `out + offset` starts Co rows of `positions` values `out_len` apart inside the
+    // output; `w` is Co x columns row-major; `cols` is columns x positions row-major.
+    unsafe {
+        gemm::gemm(
+            g.out_channels,
+            positions,
+            columns,
+            out.0.add(offset),
+            1,
+            out_len as isize,
+            false,
+            w.as_ptr(),
+            1,
+            columns as isize,
+            cols.as_ptr(),
+            1,
+            positions as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::test_support::{geometry_2d, values};
+
+    fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
+        let [od, oh, ow] = g.output;
+        let k = g.kernel_len();
+        let mut y = vec![0.0f64; g.batch * g.out_channels * g.output_len()];
+        for n in 0..g.batch {
+            for co in 0..g.out_channels {
+                for (o, out) in y[(n * g.out_channels + co) * g.output_len()..][..g.output_len()]
+                    .iter_mut()
+                    .enumerate()
+                {
+                    let pos = [o / (oh * ow), (o / ow) % oh, o % ow];
+                    debug_assert!(pos[0] < od);
+                    for ci in 0..g.in_channels {
+                        for kk in 0..k {
+                            let kpos = [
+                                kk / (g.kernel[1] * g.kernel[2]),
+                                (kk / g.kernel[2]) % g.kernel[1],
+                                kk % g.kernel[2],
+                            ];
+                            let src: Vec<isize> = (0..3)
+                                .map(|i| {
+                                    (pos[i] * g.stride[i] + kpos[i] * g.dilation[i]) as isize
+                                        - g.padding[i] as isize
+                                })
+                                .collect();
+                            if (0..3).any(|i| src[i] < 0 || src[i] >= g.input[i] as isize) {
+                                continue;
+                            }
+                            let xi = (((n * g.in_channels + ci) * g.input[0] + src[0] as usize)
+                                * g.input[1]
+                                + src[1] as usize)
+                                * g.input[2]
+                                + src[2] as usize;
+                            *out += x[xi] as f64 * w[(co * g.in_channels + ci) * k + kk] as f64;
+                        }
+                    }
+                }
+            }
+        }
+        y.into_iter().map(|v| v as f32).collect()
+    }
+
+    fn check(g: ConvGeometry, tile_floats: usize) {
+        let x = values(g.batch * g.in_channels * g.input_len(), 3);
+        let w = values(g.weight_len(), 4);
+        let fast = forward_tiled(&g, &x, &w, tile_floats);
+        let slow = naive(&g, &x, &w);
+        assert_eq!(fast.len(), slow.len());
+        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "{g:?} [{i}]: {a} vs {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn matches_the_definition() {
+        for (tile_floats, g) in [
+            (TILE_FLOATS, geometry_2d(2, 3, 4, (9, 11), 3, 1, 1, 1)),
+            (TILE_FLOATS, geometry_2d(1, 5, 3, (12, 10), 3, 2, 1, 1)),
+            (TILE_FLOATS, geometry_2d(2, 3, 6, (19, 23), 7, 2, 3, 1)),
+            (TILE_FLOATS, geometry_2d(1, 4, 2, (11, 14), 3, 1, 2, 2)),
+            (TILE_FLOATS, geometry_2d(2, 6, 5, (8, 8), 1, 1, 0, 1)),
+            // Many small tiles, run in parallel, with a short last one.
+            (27 * 13, geometry_2d(3, 3, 4, (40, 13), 3, 1, 1, 1)),
+            (1, geometry_2d(1, 2, 3, (9, 9), 3, 2, 1, 1)),
+        ] {
+            check(g, tile_floats);
+        }
+        check(
+            ConvGeometry {
+                batch: 2,
+                in_channels: 3,
+                out_channels: 4,
+                input: [5, 6, 7],
+                output: [5, 6, 7],
+                kernel: [3, 3, 3],
+                stride: [1, 1, 1],
+                padding: [1, 1, 1],
+                dilation: [1, 1, 1],
+            },
+            TILE_FLOATS,
+        );
+    }
+}

@@ -1,0 +1,46 @@
+//! Test helpers shared by the kernel tests.
+
+use super::weight_grad::ConvGeometry;
+
+/// Deterministic pseudo-random values in [-1, 1].
+pub(super) fn values(len: usize, seed: u32) -> Vec<f32> {
+    let mut state = seed.wrapping_mul(2_654_435_761).wrapping_add(12345);
+    (0..len)
+        .map(|_| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            (state % 2001) as f32 / 1000.0 - 1.0
+        })
+        .collect()
+}
+
+/// Output length of a convolution along one axis with symmetric padding.
+fn output_size(input: usize, k: usize, s: usize, p: usize, d: usize) -> usize {
+    (input + 2 * p - d * (k - 1) - 1) / s + 1
+}
+
+/// A square-kernel 2-D convolution's geometry (depth 1).
+#[allow(clippy::too_many_arguments)]
+pub(super) fn geometry_2d(
+    batch: usize,
+    cin: usize,
+    cout: usize,
+    (h, w): (usize, usize),
+    k: usize,
+    s: usize,
+    p: usize,
+    d: usize,
+) -> ConvGeometry {
+    ConvGeometry {
+        batch,
+        in_channels: cin,
+        out_channels: cout,
+        input: [1, h, w],
+        output: [1, output_size(h, k, s, p, d), output_size(w, k, s, p, d)],
+        kernel: [1, k, k],
+        stride: [1, s, s],
+        padding: [0, p, p],
+        dilation: [1, d, d],
+    }
+}
