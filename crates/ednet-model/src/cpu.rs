@@ -34,12 +34,16 @@ pub fn flush_denormals() {
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        // 1 GiB: above any single tensor, the largest threshold glibc accepts here.
+        // 1 GiB: above any single tensor.
         const LARGE: libc::c_int = 1 << 30;
         // SAFETY: mallopt only changes allocator parameters; called before the heavy work.
         unsafe {
+            // Large blocks from the heap rather than fresh mappings; never give the heap's free
+            // top back (-1 disables trimming); one arena, because blocks above a thread arena's
+            // 64 MB are mapped and unmapped each time whatever the threshold.
             libc::mallopt(libc::M_MMAP_THRESHOLD, LARGE) == 1
-                && libc::mallopt(libc::M_TRIM_THRESHOLD, LARGE) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, -1) == 1
+                && libc::mallopt(libc::M_ARENA_MAX, 1) == 1
         }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]

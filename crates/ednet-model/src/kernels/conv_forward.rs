@@ -18,9 +18,13 @@ pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
 fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> Vec<f32> {
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(w.len(), g.weight_len(), "weight size");
-    let mut y = vec![0.0f32; g.batch * g.out_channels * g.output_len()];
+    let len = g.batch * g.out_channels * g.output_len();
+    // Not zeroed: the tiles cover every output position, and each product overwrites its part.
+    let mut y: Vec<std::mem::MaybeUninit<f32>> = Vec::with_capacity(len);
+    // SAFETY: MaybeUninit needs no initialisation.
+    unsafe { y.set_len(len) };
     let tiles = tiles(g, tile_floats);
-    let out = OutPtr(y.as_mut_ptr());
+    let out = OutPtr(y.as_mut_ptr().cast());
     let workers = rayon::current_num_threads().max(1);
     if tiles.len() < 2 * workers {
         let mut cols = Vec::new();
@@ -34,7 +38,8 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
             unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None) };
         });
     }
-    y
+    // SAFETY: every element was written by exactly one tile's product.
+    unsafe { std::mem::transmute::<Vec<std::mem::MaybeUninit<f32>>, Vec<f32>>(y) }
 }
 
 /// The output buffer, shared by tiles that write disjoint parts of it.

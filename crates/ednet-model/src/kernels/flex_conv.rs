@@ -17,7 +17,8 @@
 #![allow(clippy::result_large_err)]
 
 use burn::backend::TensorMetadata;
-use burn::backend::ops::{FloatTensorOps, ModuleOps};
+use burn::backend::ops::ModuleOps;
+use rayon::prelude::*;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
@@ -139,11 +140,26 @@ fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(y, shape))
 }
 
-/// `weight` with its two channel axes swapped and its taps flipped on every spatial axis.
+/// `weight` with its two channel axes swapped and its taps flipped on every spatial axis:
+/// `out[b, a, k] = weight[a, b, K - 1 - k]` (taps as one flat index).
 fn swap_and_flip(weight: FlexTensor) -> FlexTensor {
-    let axes: Vec<usize> = (2..weight.shape().num_dims()).collect();
-    let swapped = Flex::float_swap_dims(weight, 0, 1);
-    Flex::float_flip(swapped, &axes).to_contiguous()
+    let shape = weight.shape();
+    let (a_len, b_len) = (shape[0], shape[1]);
+    let taps: usize = (2..shape.num_dims()).map(|i| shape[i]).product();
+    let weight = weight.to_contiguous();
+    let w = weight.as_slice::<f32>().expect("contiguous f32");
+    let mut out = vec![0.0f32; w.len()];
+    out.par_chunks_mut(a_len * taps).enumerate().for_each(|(b, row)| {
+        for a in 0..a_len {
+            let src = &w[(a * b_len + b) * taps..][..taps];
+            for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
+                *dst = *value;
+            }
+        }
+    });
+    let mut dims: Vec<usize> = (0..shape.num_dims()).map(|i| shape[i]).collect();
+    dims.swap(0, 1);
+    FlexTensor::from_data(TensorData::new(out, dims))
 }
 
 /// The kernel size of a `[a, b, k...]` weight as (depth, height, width).

@@ -208,7 +208,7 @@ fn accumulate_tile(
 /// output position of the tile reads, zeros where the kernel falls into the padding.
 pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Vec<f32>) {
     let positions = tile.positions(g);
-    cols.clear();
+    // Every element is written below, so a reused buffer needs no clearing.
     cols.resize(g.in_channels * g.kernel_len() * positions, 0.0);
     let [in_d, in_h, in_w] = g.input;
     let [kd, kh, kw] = g.kernel;
@@ -227,17 +227,19 @@ pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Ve
                     let dst = &mut cols[row * positions..][..positions];
                     row += 1;
                     if id < 0 || id >= in_d as isize {
-                        continue; // already zero
+                        dst.fill(0.0);
+                        continue;
                     }
                     let depth_plane = &channel[id as usize * plane..][..plane];
                     let col_offset = (c * dw) as isize - pw as isize;
                     for (r, oh) in (tile.rows.0..tile.rows.1).enumerate() {
                         let ih = (oh * sh + b * dh) as isize - ph as isize;
+                        let out = &mut dst[r * out_w..][..out_w];
                         if ih < 0 || ih >= in_h as isize {
+                            out.fill(0.0);
                             continue;
                         }
                         let src = &depth_plane[ih as usize * in_w..][..in_w];
-                        let out = &mut dst[r * out_w..][..out_w];
                         copy_row(src, out, sw, col_offset);
                     }
                 }
@@ -246,8 +248,7 @@ pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Ve
     }
 }
 
-/// `out[ow] = src[ow * stride + offset]` where that index is inside `src`; other entries are left
-/// as they are (zero).
+/// `out[ow] = src[ow * stride + offset]` where that index is inside `src`, 0 elsewhere.
 fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
     let len = src.len() as isize;
     // First and one-past-last output index whose source is in range.
@@ -262,8 +263,11 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
         (((len - 1 - offset) as usize) / stride + 1).min(out.len())
     };
     if first >= last {
+        out.fill(0.0);
         return;
     }
+    out[..first].fill(0.0);
+    out[last..].fill(0.0);
     if stride == 1 {
         let start = (first as isize + offset) as usize;
         out[first..last].copy_from_slice(&src[start..start + (last - first)]);
@@ -395,16 +399,16 @@ mod tests {
     #[test]
     fn copy_row_handles_offsets_and_strides() {
         let src = [1.0, 2.0, 3.0, 4.0, 5.0];
-        let mut out = [0.0; 5];
+        let mut out = [9.0; 5];
         copy_row(&src, &mut out, 1, -1);
         assert_eq!(out, [0.0, 1.0, 2.0, 3.0, 4.0]);
-        let mut out = [0.0; 5];
+        let mut out = [9.0; 5];
         copy_row(&src, &mut out, 1, 2);
         assert_eq!(out, [3.0, 4.0, 5.0, 0.0, 0.0]);
-        let mut out = [0.0; 3];
+        let mut out = [9.0; 3];
         copy_row(&src, &mut out, 2, -1);
         assert_eq!(out, [0.0, 2.0, 4.0]);
-        let mut out = [0.0; 2];
+        let mut out = [9.0; 2];
         copy_row(&src, &mut out, 3, 7);
         assert_eq!(out, [0.0, 0.0]);
     }
