@@ -1,13 +1,14 @@
 //! One optimisation step: batch to tensors, multi-scale forward, loss, backward, Adam.
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, MultiGradientsParams};
+use burn::optim::{GradientsParams, ModuleOptimizer, MultiGradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_data::loader::Batch;
 use ednet_data::transforms::is_valid_disparity;
 use ednet_model::EdNet;
 
 use crate::loss::{MaskedTarget, ScaleWeights, multiscale_loss};
+use crate::optim::FusedAdam;
 
 /// Why a step could not be taken.
 #[derive(Debug, thiserror::Error)]
@@ -43,18 +44,7 @@ pub fn adam(beta1: f32, beta2: f32) -> ModuleOptimizer {
 /// Adam with PyTorch's epsilon and an L2 `weight_decay` added to the gradients (PyTorch's
 /// `Adam(weight_decay=...)`; 0 = none).
 pub fn adam_with_decay(beta1: f32, beta2: f32, weight_decay: f32) -> ModuleOptimizer {
-    let config = AdamConfig::new()
-        .with_beta_1(beta1)
-        .with_beta_2(beta2)
-        .with_epsilon(1e-8);
-    let config = if weight_decay > 0.0 {
-        config.with_weight_decay(Some(burn::optim::decay::WeightDecayConfig::new(
-            weight_decay,
-        )))
-    } else {
-        config
-    };
-    config.init()
+    FusedAdam::new(beta1, beta2, 1e-8, weight_decay).init()
 }
 
 /// The left and right views of a batch as `[N, 3, H, W]` tensors.

@@ -18,7 +18,6 @@
 
 use burn::backend::TensorMetadata;
 use burn::backend::ops::ModuleOps;
-use rayon::prelude::*;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Flex};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
@@ -29,6 +28,7 @@ use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
+use rayon::prelude::*;
 
 use super::conv_forward::conv_forward;
 use super::weight_grad::{ConvGeometry, conv_weight_grad};
@@ -149,14 +149,16 @@ fn swap_and_flip(weight: FlexTensor) -> FlexTensor {
     let weight = weight.to_contiguous();
     let w = weight.as_slice::<f32>().expect("contiguous f32");
     let mut out = vec![0.0f32; w.len()];
-    out.par_chunks_mut(a_len * taps).enumerate().for_each(|(b, row)| {
-        for a in 0..a_len {
-            let src = &w[(a * b_len + b) * taps..][..taps];
-            for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
-                *dst = *value;
+    out.par_chunks_mut(a_len * taps)
+        .enumerate()
+        .for_each(|(b, row)| {
+            for a in 0..a_len {
+                let src = &w[(a * b_len + b) * taps..][..taps];
+                for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
+                    *dst = *value;
+                }
             }
-        }
-    });
+        });
     let mut dims: Vec<usize> = (0..shape.num_dims()).map(|i| shape[i]).collect();
     dims.swap(0, 1);
     FlexTensor::from_data(TensorData::new(out, dims))

@@ -8,6 +8,7 @@
 //! Burn's own kernels. On every other backend, and for grouped convolutions, they call the
 //! layer's own `forward` (so do layers with `Same` or `Valid` padding: EDNet's are explicit).
 
+pub mod adam;
 pub mod conv_forward;
 #[cfg(feature = "flex")]
 mod flex_conv;
