@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, unfold_tile};
+use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, unfold_tile, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
@@ -27,15 +27,18 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     let out = OutPtr(y.as_mut_ptr().cast());
     let workers = rayon::current_num_threads().max(1);
     if tiles.len() < 2 * workers {
-        let mut cols = Vec::new();
-        for tile in &tiles {
-            // SAFETY: one tile at a time writes its own part of `y`.
-            unsafe { tile_product(g, x, w, *tile, &mut cols, out, gemm::Parallelism::Rayon(0)) };
-        }
+        with_columns(|cols| {
+            for tile in &tiles {
+                // SAFETY: one tile at a time writes its own part of `y`.
+                unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::Rayon(0)) };
+            }
+        });
     } else {
-        tiles.par_iter().for_each_init(Vec::new, |cols, tile| {
+        tiles.par_iter().for_each(|tile| {
             // SAFETY: tiles cover disjoint output positions, so each writes a disjoint part.
-            unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None) };
+            with_columns(|cols| unsafe {
+                tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None)
+            });
         });
     }
     // SAFETY: every element was written by exactly one tile's product.

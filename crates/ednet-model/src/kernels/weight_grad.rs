@@ -58,6 +58,21 @@ impl ConvGeometry {
     }
 }
 
+thread_local! {
+    /// Each thread's unfolding buffer, kept between calls so that it is neither reallocated
+    /// nor zero-filled again for every layer.
+    static COLUMNS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` with this thread's unfolding buffer (a fresh one if it is already in use, as when
+/// a thread waiting inside a parallel matrix product picks up another layer's work).
+pub(super) fn with_columns<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
+    COLUMNS.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut cols) => f(&mut cols),
+        Err(_) => f(&mut Vec::new()),
+    })
+}
+
 /// One tile: batch item, output depth index and a range of output rows.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Tile {
@@ -120,18 +135,11 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
         // Few, large tiles (low resolution, many channels): one accumulator, and the matrix
         // product itself runs on all workers.
         let mut acc = vec![0.0f32; g.weight_len()];
-        let mut cols = Vec::new();
-        for tile in &tiles {
-            accumulate_tile(
-                g,
-                x,
-                dy,
-                *tile,
-                &mut cols,
-                &mut acc,
-                gemm::Parallelism::Rayon(0),
-            );
-        }
+        with_columns(|cols| {
+            for tile in &tiles {
+                accumulate_tile(g, x, dy, *tile, cols, &mut acc, gemm::Parallelism::Rayon(0));
+            }
+        });
         return acc;
     }
     let per_worker = tiles.len().div_ceil(workers);
@@ -139,18 +147,11 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
         .par_chunks(per_worker)
         .map(|chunk| {
             let mut acc = vec![0.0f32; g.weight_len()];
-            let mut cols = Vec::new();
-            for tile in chunk {
-                accumulate_tile(
-                    g,
-                    x,
-                    dy,
-                    *tile,
-                    &mut cols,
-                    &mut acc,
-                    gemm::Parallelism::None,
-                );
-            }
+            with_columns(|cols| {
+                for tile in chunk {
+                    accumulate_tile(g, x, dy, *tile, cols, &mut acc, gemm::Parallelism::None);
+                }
+            });
             acc
         })
         .reduce_with(|mut a, b| {
