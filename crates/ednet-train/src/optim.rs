@@ -8,7 +8,7 @@ use burn::optim::{
     Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
 };
 use burn::tensor::{Device, Tensor};
-use ednet_model::kernels::adam::{AdamStep, fused_adam};
+use ednet_model::kernels::adam::{AdamStep, Unfused, fused_adam};
 
 /// Adam whose update is one fused pass on burn-flex.
 #[derive(Clone)]
@@ -48,34 +48,6 @@ impl FusedAdam {
     pub fn init(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
     }
-
-    /// The fused step, or `None` where it does not apply.
-    fn fused_step<const D: usize>(
-        &self,
-        lr: LearningRate,
-        tensor: &Tensor<D>,
-        grad: &Tensor<D>,
-        state: Option<&AdamState<D>>,
-    ) -> Option<(Tensor<D>, AdamState<D>)> {
-        if !self.fused {
-            return None;
-        }
-        let momentum = state.map(|s| &s.momentum);
-        if momentum.is_some_and(|m| m.max_moment_2.is_some()) {
-            return None;
-        }
-        let step = AdamStep {
-            lr,
-            beta_1: self.beta_1,
-            beta_2: self.beta_2,
-            epsilon: self.epsilon,
-            time: momentum.map_or(1, |m| m.time + 1),
-        };
-        let moments = momentum.map(|m| (&m.moment_1, &m.moment_2));
-        let (tensor, moment_1, moment_2) = fused_adam(tensor, grad, moments, &step)?;
-        let momentum = AdaptiveMomentumState::new(step.time, moment_1, moment_2);
-        Some((tensor, AdamState::new(momentum)))
-    }
 }
 
 impl Optimizer for FusedAdam {
@@ -88,9 +60,35 @@ impl Optimizer for FusedAdam {
         grad: Tensor<D>,
         state: Option<Self::State<D>>,
     ) -> (Tensor<D>, Option<Self::State<D>>) {
-        match self.fused_step(lr, &tensor, &grad, state.as_ref()) {
-            Some((tensor, state)) => (tensor, Some(state)),
-            None => self.burn.step(lr, tensor, grad, state),
+        let amsgrad = state
+            .as_ref()
+            .is_some_and(|s| s.momentum.max_moment_2.is_some());
+        if !self.fused || amsgrad {
+            return self.burn.step(lr, tensor, grad, state);
+        }
+        let previous = state.as_ref().map_or(0, |s| s.momentum.time);
+        let step = AdamStep {
+            lr,
+            beta_1: self.beta_1,
+            beta_2: self.beta_2,
+            epsilon: self.epsilon,
+            time: previous + 1,
+        };
+        let moments = state.map(|s| (s.momentum.moment_1, s.momentum.moment_2));
+        match fused_adam(tensor, grad, moments, &step) {
+            Ok((tensor, moment_1, moment_2)) => {
+                let momentum = AdaptiveMomentumState::new(step.time, moment_1, moment_2);
+                (tensor, Some(AdamState::new(momentum)))
+            }
+            Err(Unfused {
+                param,
+                grad,
+                moments,
+            }) => {
+                let state = moments
+                    .map(|(m, v)| AdamState::new(AdaptiveMomentumState::new(previous, m, v)));
+                self.burn.step(lr, param, grad, state)
+            }
         }
     }
 
@@ -112,9 +110,16 @@ mod tests {
         let ours = FusedAdam::new(0.9, 0.999, 1e-8, 0.0);
         let burn = AdamConfig::new().with_epsilon(1e-8).build();
         let start = Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), &device);
-        let probe = Tensor::<2>::zeros(shape, &device);
+        let probe = || Tensor::<2>::zeros(shape, &device);
+        let step = AdamStep {
+            lr: 1e-3,
+            beta_1: 0.9,
+            beta_2: 0.999,
+            epsilon: 1e-8,
+            time: 1,
+        };
         assert!(
-            ours.fused_step(1e-3, &probe, &probe, None).is_some(),
+            fused_adam(probe(), probe(), None, &step).is_ok(),
             "the fused update applies to burn-flex tensors"
         );
         let (mut a, mut b) = (start.clone(), start);
@@ -152,7 +157,6 @@ mod tests {
             .build();
         let start = Tensor::<1>::random([100], Distribution::Default, &device);
         let grad = Tensor::<1>::random([100], Distribution::Default, &device);
-        assert!(ours.fused_step(1e-2, &start, &grad, None).is_none());
         let (a, _) = ours.step(1e-2, start.clone(), grad.clone(), None);
         let (b, _) = burn.step(1e-2, start, grad, None);
         assert_eq!(a.into_data(), b.into_data());

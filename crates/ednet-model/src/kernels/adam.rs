@@ -23,68 +23,97 @@ pub struct AdamStep {
     pub time: usize,
 }
 
+/// What [`fused_adam`] hands back when it does not apply: its inputs, untouched.
+pub struct Unfused<const D: usize> {
+    /// The parameter.
+    pub param: Tensor<D>,
+    /// Its gradient.
+    pub grad: Tensor<D>,
+    /// The moments, if any.
+    pub moments: Option<(Tensor<D>, Tensor<D>)>,
+}
+
 /// The updated parameter and moments `(param, moment_1, moment_2)` after one step with `grad`
-/// (moments `None` on the first step), or `None` when the tensors are not f32 burn-flex tensors
-/// (the caller then uses Burn's Adam).
+/// (moments `None` on the first step), computed in place where the buffers are not shared; the
+/// inputs back in `Err` when they are not f32 burn-flex tensors of one shape (the caller then
+/// uses Burn's Adam).
 pub fn fused_adam<const D: usize>(
-    param: &Tensor<D>,
-    grad: &Tensor<D>,
-    moments: Option<(&Tensor<D>, &Tensor<D>)>,
+    param: Tensor<D>,
+    grad: Tensor<D>,
+    moments: Option<(Tensor<D>, Tensor<D>)>,
     step: &AdamStep,
-) -> Option<(Tensor<D>, Tensor<D>, Tensor<D>)> {
+) -> Result<(Tensor<D>, Tensor<D>, Tensor<D>), Unfused<D>> {
     #[cfg(feature = "flex")]
     {
         flex::fused_adam(param, grad, moments, step)
     }
     #[cfg(not(feature = "flex"))]
     {
-        let _ = (param, grad, moments, step);
-        None
+        let _ = step;
+        Err(Unfused {
+            param,
+            grad,
+            moments,
+        })
     }
 }
 
 #[cfg(feature = "flex")]
 mod flex {
-    use super::{AdamStep, CHUNK};
+    use super::{AdamStep, CHUNK, Unfused};
     use burn::backend::{Flex, TensorMetadata};
-    use burn::tensor::{DType, Tensor, TensorData};
+    use burn::tensor::{DType, Tensor};
     use burn_flex::FlexTensor;
     use rayon::prelude::*;
 
     pub(super) fn fused_adam<const D: usize>(
-        param: &Tensor<D>,
-        grad: &Tensor<D>,
-        moments: Option<(&Tensor<D>, &Tensor<D>)>,
+        param: Tensor<D>,
+        grad: Tensor<D>,
+        moments: Option<(Tensor<D>, Tensor<D>)>,
         step: &AdamStep,
-    ) -> Option<(Tensor<D>, Tensor<D>, Tensor<D>)> {
-        let flex = |t: &Tensor<D>| -> Option<FlexTensor> {
-            let t = t.clone().try_into_primitive::<Flex>().ok()?;
-            (t.dtype() == DType::F32).then(|| t.to_contiguous())
+    ) -> Result<(Tensor<D>, Tensor<D>, Tensor<D>), Unfused<D>> {
+        let dims = param.dims();
+        let applies = |t: &Tensor<D>| {
+            t.dims() == dims
+                && t.clone()
+                    .try_into_primitive::<Flex>()
+                    .is_ok_and(|t| t.dtype() == DType::F32)
         };
-        let (p, g) = (flex(param)?, flex(grad)?);
-        let (m, v) = match moments {
-            Some((m, v)) => (flex(m)?, flex(v)?),
+        let moments_apply = moments
+            .as_ref()
+            .is_none_or(|(m, v)| applies(m) && applies(v));
+        if !(applies(&param) && applies(&grad) && moments_apply) {
+            return Err(Unfused {
+                param,
+                grad,
+                moments,
+            });
+        }
+        let mut p = flex(param);
+        let g = flex(grad);
+        let (mut m, mut v) = match moments {
+            Some((m, v)) => (flex(m), flex(v)),
             None => {
                 let zeros = || FlexTensor::zeros(p.shape(), DType::F32);
                 (zeros(), zeros())
             }
         };
-        let dims = param.dims();
-        let (mut p, mut m, mut v) = (owned(p), owned(m), owned(v));
-        let g = g.as_slice::<f32>()?;
-        if [p.len(), m.len(), v.len()] != [g.len(); 3] {
-            return None;
-        }
-        update(&mut p, &mut m, &mut v, g, step);
-        let tensor = |values: Vec<f32>| {
-            Tensor::from_primitive::<Flex>(FlexTensor::from_data(TensorData::new(values, dims)))
-        };
-        Some((tensor(p), tensor(m), tensor(v)))
+        update(
+            p.storage_mut::<f32>(),
+            m.storage_mut::<f32>(),
+            v.storage_mut::<f32>(),
+            g.storage::<f32>(),
+            step,
+        );
+        let tensor = Tensor::from_primitive::<Flex>;
+        Ok((tensor(p), tensor(m), tensor(v)))
     }
 
-    /// The values of a contiguous f32 tensor as an owned vector.
-    fn owned(t: FlexTensor) -> Vec<f32> {
-        t.as_slice::<f32>().map(<[f32]>::to_vec).unwrap_or_default()
+    /// The contiguous burn-flex primitive of a tensor checked to be one, sharing its buffer
+    /// with nothing it did not share before.
+    fn flex<const D: usize>(t: Tensor<D>) -> FlexTensor {
+        let t = t.try_into_primitive::<Flex>().expect("checked above");
+        t.to_contiguous()
     }
 
     /// The update itself, in place, in parallel chunks.
