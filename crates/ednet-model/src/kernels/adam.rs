@@ -2,6 +2,9 @@
 //! parameter, its gradient and both moments instead of Burn's dozen whole-tensor operations
 //! (about 0.4 s per step for EDNet-F's 73 M parameters here). The arithmetic is Burn's Adam's,
 //! operation for operation, in f32.
+//!
+//! When it does not apply, the inputs come back in `Err` (moved, not boxed) for Burn's Adam.
+#![allow(clippy::result_large_err)]
 
 use burn::tensor::Tensor;
 
