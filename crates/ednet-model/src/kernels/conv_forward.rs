@@ -101,7 +101,7 @@ unsafe fn tile_product(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{geometry_2d, values};
+    use crate::kernels::test_support::{assert_matches, geometry_2d, values};
 
     fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
         let [od, oh, ow] = g.output;
@@ -150,13 +150,7 @@ mod tests {
         let w = values(g.weight_len(), 4);
         let fast = forward_tiled(&g, &x, &w, tile_floats);
         let slow = naive(&g, &x, &w);
-        assert_eq!(fast.len(), slow.len());
-        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
-            assert!(
-                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
-                "{g:?} [{i}]: {a} vs {b}"
-            );
-        }
+        assert_matches(&format!("{g:?}"), &fast, &slow);
     }
 
     #[test]

@@ -44,3 +44,14 @@ pub(super) fn geometry_2d(
         dilation: [1, d, d],
     }
 }
+
+/// Asserts that `fast` equals the reference `slow` element by element, to 1e-4 relative.
+pub(super) fn assert_matches(what: &str, fast: &[f32], slow: &[f32]) {
+    assert_eq!(fast.len(), slow.len(), "{what}: lengths");
+    for (i, (a, b)) in fast.iter().zip(slow).enumerate() {
+        assert!(
+            (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+            "{what} [{i}]: {a} vs {b}"
+        );
+    }
+}

@@ -143,7 +143,7 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
         return acc;
     }
     let per_worker = tiles.len().div_ceil(workers);
-    tiles
+    let partial: Vec<Vec<f32>> = tiles
         .par_chunks(per_worker)
         .map(|chunk| {
             let mut acc = vec![0.0f32; g.weight_len()];
@@ -154,11 +154,14 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
             });
             acc
         })
-        .reduce_with(|mut a, b| {
-            a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
-            a
-        })
-        .unwrap_or_else(|| vec![0.0; g.weight_len()])
+        .collect();
+    // Summed in chunk order, so that the result does not depend on which worker finished first.
+    let mut partial = partial.into_iter();
+    let mut total = partial.next().unwrap_or_else(|| vec![0.0; g.weight_len()]);
+    for part in partial {
+        total.iter_mut().zip(&part).for_each(|(a, b)| *a += b);
+    }
+    total
 }
 
 /// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major).
@@ -282,7 +285,7 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{geometry_2d, values};
+    use crate::kernels::test_support::{assert_matches, geometry_2d, values};
 
     /// The definition, as nested loops.
     fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
@@ -345,12 +348,7 @@ mod tests {
         let dy = values(g.batch * g.out_channels * g.output_len(), 2);
         let fast = weight_grad_tiled(&g, &x, &dy, tile_floats);
         let slow = naive(&g, &x, &dy);
-        for (i, (a, b)) in fast.iter().zip(&slow).enumerate() {
-            assert!(
-                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
-                "{g:?}: element {i}: {a} vs {b}"
-            );
-        }
+        assert_matches(&format!("{g:?}"), &fast, &slow);
     }
 
     #[test]
@@ -395,6 +393,27 @@ mod tests {
             .unwrap();
         pool.install(|| check_tiled(geometry_2d(2, 3, 2, (31, 20), 3, 2, 1, 1), 27 * 10));
         check_tiled(geometry_2d(1, 2, 2, (9, 9), 3, 1, 1, 1), 1);
+    }
+
+    #[test]
+    fn the_result_is_the_same_bits_every_time() {
+        let g = geometry_2d(4, 3, 5, (30, 17), 3, 1, 1, 1);
+        let x = values(g.batch * g.in_channels * g.input_len(), 5);
+        let dy = values(g.batch * g.out_channels * g.output_len(), 6);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let run = || pool.install(|| weight_grad_tiled(&g, &x, &dy, 27 * 17));
+        let first = run();
+        for _ in 0..5 {
+            assert!(
+                run()
+                    .iter()
+                    .zip(&first)
+                    .all(|(a, b)| a.to_bits() == b.to_bits())
+            );
+        }
     }
 
     #[test]
