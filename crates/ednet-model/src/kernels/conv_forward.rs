@@ -101,7 +101,7 @@ unsafe fn tile_product(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, geometry_2d, values};
+    use crate::kernels::test_support::{assert_matches, geometry_2d, geometry_3d, values};
 
     fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
         let [od, oh, ow] = g.output;
@@ -167,19 +167,6 @@ mod tests {
         ] {
             check(g, tile_floats);
         }
-        check(
-            ConvGeometry {
-                batch: 2,
-                in_channels: 3,
-                out_channels: 4,
-                input: [5, 6, 7],
-                output: [5, 6, 7],
-                kernel: [3, 3, 3],
-                stride: [1, 1, 1],
-                padding: [1, 1, 1],
-                dilation: [1, 1, 1],
-            },
-            TILE_FLOATS,
-        );
+        check(geometry_3d(), TILE_FLOATS);
     }
 }

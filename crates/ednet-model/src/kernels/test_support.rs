@@ -55,3 +55,18 @@ pub(super) fn assert_matches(what: &str, fast: &[f32], slow: &[f32]) {
         );
     }
 }
+
+/// A 3x3x3 convolution over a 5 x 6 x 7 volume (stride 1, padding 1), 3 -> 4 channels.
+pub(super) fn geometry_3d() -> ConvGeometry {
+    ConvGeometry {
+        batch: 2,
+        in_channels: 3,
+        out_channels: 4,
+        input: [5, 6, 7],
+        output: [5, 6, 7],
+        kernel: [3, 3, 3],
+        stride: [1, 1, 1],
+        padding: [1, 1, 1],
+        dilation: [1, 1, 1],
+    }
+}

@@ -285,7 +285,7 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, geometry_2d, values};
+    use crate::kernels::test_support::{assert_matches, geometry_2d, geometry_3d, values};
 
     /// The definition, as nested loops.
     fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
@@ -363,17 +363,7 @@ mod tests {
 
     #[test]
     fn matches_the_definition_for_3d_convolutions() {
-        let g = ConvGeometry {
-            batch: 2,
-            in_channels: 3,
-            out_channels: 4,
-            input: [5, 6, 7],
-            output: [5, 6, 7],
-            kernel: [3, 3, 3],
-            stride: [1, 1, 1],
-            padding: [1, 1, 1],
-            dilation: [1, 1, 1],
-        };
+        let g = geometry_3d();
         check(g.clone());
         check(ConvGeometry {
             output: [3, 3, 4],
