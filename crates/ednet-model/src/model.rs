@@ -1,9 +1,9 @@
 //! EDNet: encoder, combined volume, aggregation, decoder, residual refinement.
 
 use crate::kernels;
+use crate::kernels::relu;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, ConvTranspose2d};
-use burn::tensor::activation::relu;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};

@@ -1,9 +1,10 @@
 //! Spatial attention of the residual module (Section III-C).
 
 use crate::kernels;
+use crate::kernels::relu;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
 use super::conv::{ConvBn, conv2d};

@@ -2,10 +2,10 @@
 //! no-bias convolution + BN pairs of the residual modules.
 
 use crate::kernels;
+use crate::kernels::leaky_relu;
 use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
-use burn::tensor::activation::leaky_relu;
 use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};

@@ -4,10 +4,10 @@
 //! Disparity convention: a left pixel at column `x` matches the right pixel at `x - d`.
 
 use crate::kernels;
+use crate::kernels::relu;
 use burn::module::Module;
 use burn::nn::PaddingConfig3d;
 use burn::nn::conv::{Conv3d, Conv3dConfig};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};

@@ -2,9 +2,9 @@
 //! biases).
 
 use crate::kernels;
+use crate::kernels::relu;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::conv::{ConvBn, ConvTransposeBn, conv2d};

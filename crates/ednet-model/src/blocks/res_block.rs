@@ -1,9 +1,9 @@
 //! `ResBlock(in, out, stride)`: the residual block of the encoder and the aggregation.
 
 use crate::kernels;
+use crate::kernels::relu;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};

@@ -12,6 +12,9 @@ pub mod adam;
 pub mod conv_forward;
 #[cfg(feature = "flex")]
 mod flex_conv;
+#[cfg(feature = "flex")]
+mod flex_pointwise;
+pub mod pointwise;
 #[cfg(test)]
 mod test_support;
 pub mod weight_grad;
@@ -19,6 +22,7 @@ pub mod weight_grad;
 use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose2d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::Tensor;
+use burn::tensor::module::BatchNormTrainOutput;
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 
 /// `conv.forward(x)`, with the fast weight gradient where it applies.
@@ -70,6 +74,66 @@ pub fn conv_transpose2d(conv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
         }
     }
     conv.forward(x)
+}
+
+/// `burn::tensor::module::batch_norm_train`: batch normalisation with the batch's own
+/// statistics, as one fused, multi-threaded operation (and one backward) on autodiff burn-flex
+/// tensors; Burn's own everywhere else.
+pub fn batch_norm_train<const D: usize>(
+    x: Tensor<D>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    epsilon: f64,
+) -> BatchNormTrainOutput<D> {
+    #[cfg(feature = "flex")]
+    let x = match flex_pointwise::batch_norm_train(x, &gamma, &beta, epsilon) {
+        Ok(result) => return result,
+        Err(x) => x,
+    };
+    burn::tensor::module::batch_norm_train(x, gamma, beta, epsilon)
+}
+
+/// `burn::tensor::module::batch_norm`: batch normalisation with given statistics, one fused,
+/// multi-threaded pass on plain burn-flex tensors; Burn's own everywhere else.
+pub fn batch_norm<const D: usize>(
+    x: Tensor<D>,
+    gamma: Tensor<1>,
+    beta: Tensor<1>,
+    mean: Tensor<1>,
+    variance: Tensor<1>,
+    epsilon: f64,
+) -> Tensor<D> {
+    #[cfg(feature = "flex")]
+    let x = match flex_pointwise::batch_norm(x, [&gamma, &beta, &mean, &variance], epsilon) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    burn::tensor::module::batch_norm(x, gamma, beta, mean, variance, epsilon)
+}
+
+/// `activation::relu`, one multi-threaded pass (and one for its gradient) on burn-flex.
+pub fn relu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    #[cfg(feature = "flex")]
+    let x = match flex_pointwise::rectifier(x, 0.0) {
+        Ok(y) => return y,
+        Err(x) => x,
+    };
+    burn::tensor::activation::relu(x)
+}
+
+/// `activation::leaky_relu`, one multi-threaded pass (and one for its gradient) on burn-flex
+/// when `slope >= 0` (the gradient is read off the output's sign).
+pub fn leaky_relu<const D: usize>(x: Tensor<D>, slope: f64) -> Tensor<D> {
+    #[cfg(feature = "flex")]
+    let x = if slope >= 0.0 {
+        match flex_pointwise::rectifier(x, slope as f32) {
+            Ok(y) => return y,
+            Err(x) => x,
+        }
+    } else {
+        x
+    };
+    burn::tensor::activation::leaky_relu(x, slope)
 }
 
 /// `y + bias` broadcast over every axis but the channels (axis 1).

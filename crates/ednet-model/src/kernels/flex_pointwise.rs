@@ -1,0 +1,342 @@
+//! The burn-flex operations behind [`super::batch_norm_train`], [`super::batch_norm`] and the
+//! rectifiers: the [`pointwise`](super::pointwise) kernels on plain tensors, recorded as
+//! autodiff operations (one node each, with its own backward) on autodiff tensors.
+//!
+//! Each entry point returns its input in `Err` when it does not apply (another backend, a dtype
+//! other than f32), so that the caller can run Burn's own operation.
+#![allow(clippy::result_large_err)]
+
+use burn::backend::AutodiffBackend;
+use burn::backend::TensorMetadata;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Flex};
+use burn::tensor::module::BatchNormTrainOutput;
+use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn_autodiff::checkpoint::base::Checkpointer;
+use burn_autodiff::checkpoint::strategy::NoCheckpointing;
+use burn_autodiff::grads::Gradients;
+use burn_autodiff::ops::{Backward, Ops, OpsKind};
+use burn_flex::FlexTensor;
+
+use super::pointwise::{
+    Planes, batch_norm_backward, channel_moments, inv_std, normalising_affine, rectify,
+    rectify_backward, scale_shift,
+};
+
+type Ad = Autodiff<Flex>;
+type AdTensor = FloatTensor<Ad>;
+
+/// A tensor as a plain or an autodiff burn-flex tensor of f32.
+enum Operand {
+    Plain(FlexTensor),
+    Tracked(AdTensor),
+}
+
+fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
+    let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
+    if let Ok(p) = t.clone().try_into_primitive::<Flex>() {
+        return is_f32(&p).then_some(Operand::Plain(p));
+    }
+    match t.clone().try_into_primitive::<Ad>() {
+        Ok(p) if is_f32(p.primitive()) => Some(Operand::Tracked(p)),
+        _ => None,
+    }
+}
+
+/// The contiguous f32 values of a burn-flex tensor.
+fn values(t: &FlexTensor) -> FlexTensor {
+    t.to_contiguous()
+}
+
+fn slice(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().expect("contiguous f32")
+}
+
+fn tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// The `[batch, channels, plane]` layout of a shape of rank >= 2.
+fn planes(shape: &Shape) -> Planes {
+    Planes {
+        batch: shape[0],
+        channels: shape[1],
+        plane: (2..shape.num_dims()).map(|i| shape[i]).product(),
+    }
+}
+
+/// A leaky rectifier (`slope` 0: a ReLU); `Err(x)` when `x` is not a burn-flex f32 tensor.
+pub(super) fn rectifier<const D: usize>(x: Tensor<D>, slope: f32) -> Result<Tensor<D>, Tensor<D>> {
+    let forward = |x: &FlexTensor| {
+        let x = values(x);
+        tensor(rectify(slice(&x), slope), x.shape())
+    };
+    match operand(&x) {
+        Some(Operand::Plain(p)) => Ok(Tensor::from_primitive::<Flex>(forward(&p))),
+        Some(Operand::Tracked(t)) => {
+            let out = match RectifierBackward
+                .prepare::<NoCheckpointing>([t.node()])
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(prep) => {
+                    let y = forward(t.primitive());
+                    prep.finish((y.clone(), slope), y)
+                }
+                OpsKind::UnTracked(prep) => prep.finish(forward(t.primitive())),
+            };
+            Ok(Tensor::from_primitive::<Ad>(out))
+        }
+        None => Err(x),
+    }
+}
+
+/// The backward of [`rectifier`], from its saved output.
+#[derive(Debug)]
+struct RectifierBackward;
+
+impl Backward<Flex, 1> for RectifierBackward {
+    type State = (FlexTensor, f32);
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = values(&grads.consume::<Flex>(&ops.node));
+        let [parent] = ops.parents;
+        if let Some(node) = parent {
+            let (y, slope) = ops.state;
+            let dx = rectify_backward(slice(&y), slice(&grad), slope);
+            grads.register::<Flex>(node.id, tensor(dx, y.shape()));
+        }
+    }
+}
+
+/// Inference-mode batch normalisation with given statistics; `Err(x)` unless every tensor is a
+/// plain burn-flex f32 tensor (on autodiff devices Burn's own operation runs).
+pub(super) fn batch_norm<const D: usize>(
+    x: Tensor<D>,
+    [gamma, beta, mean, variance]: [&Tensor<1>; 4],
+    epsilon: f64,
+) -> Result<Tensor<D>, Tensor<D>> {
+    let plain = |t: &Tensor<1>| match operand(t) {
+        Some(Operand::Plain(p)) => Some(values(&p)),
+        _ => None,
+    };
+    let (Some(Operand::Plain(xp)), Some(g), Some(b), Some(m), Some(v)) = (
+        operand(&x),
+        plain(gamma),
+        plain(beta),
+        plain(mean),
+        plain(variance),
+    ) else {
+        return Err(x);
+    };
+    let xp = values(&xp);
+    let (scale, shift) = normalising_affine(slice(&g), slice(&b), slice(&m), slice(&v), epsilon);
+    let y = scale_shift(slice(&xp), &planes(&xp.shape()), &scale, &shift);
+    Ok(Tensor::from_primitive::<Flex>(tensor(y, xp.shape())))
+}
+
+/// Training-mode batch normalisation with the batch's own statistics on autodiff burn-flex
+/// tensors (one recorded operation); `Err(x)` otherwise.
+pub(super) fn batch_norm_train<const D: usize>(
+    x: Tensor<D>,
+    gamma: &Tensor<1>,
+    beta: &Tensor<1>,
+    epsilon: f64,
+) -> Result<BatchNormTrainOutput<D>, Tensor<D>> {
+    let tracked = |t: &Tensor<1>| match operand(t) {
+        Some(Operand::Tracked(p)) => Some(p),
+        _ => None,
+    };
+    let (Some(Operand::Tracked(xt)), Some(g), Some(b)) =
+        (operand(&x), tracked(gamma), tracked(beta))
+    else {
+        return Err(x);
+    };
+    let xv = values(xt.primitive());
+    let shape = xv.shape();
+    let layout = planes(&shape);
+    let (mean, variance) = channel_moments(slice(&xv), &layout);
+    let gamma_values = values(g.primitive());
+    let (scale, shift) = normalising_affine(
+        slice(&gamma_values),
+        slice(&values(b.primitive())),
+        &mean,
+        &variance,
+        epsilon,
+    );
+    let y = tensor(scale_shift(slice(&xv), &layout, &scale, &shift), shape);
+    let channels = Shape::new([layout.channels]);
+    let statistic = |v: &[f32]| {
+        Tensor::from_primitive::<Ad>(Ad::from_inner(tensor(v.to_vec(), channels.clone())))
+    };
+    let (mean_out, variance_out) = (statistic(&mean), statistic(&variance));
+    let output = match BatchNormBackward
+        .prepare::<NoCheckpointing>([xt.node(), g.node(), b.node()])
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => {
+            let inv: Vec<f32> = variance.iter().map(|v| inv_std(*v, epsilon)).collect();
+            prep.finish((xv, gamma_values, mean, inv), y)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(y),
+    };
+    Ok(BatchNormTrainOutput {
+        output: Tensor::from_primitive::<Ad>(output),
+        mean: mean_out,
+        variance: variance_out,
+    })
+}
+
+/// The backward of [`batch_norm_train`]: saved input, gamma, batch mean and `1 / std`.
+#[derive(Debug)]
+struct BatchNormBackward;
+
+impl Backward<Flex, 3> for BatchNormBackward {
+    type State = (FlexTensor, FlexTensor, Vec<f32>, Vec<f32>);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = values(&grads.consume::<Flex>(&ops.node));
+        let (x, gamma, mean, inv) = ops.state;
+        let shape = x.shape();
+        let (dx, dgamma, dbeta) = batch_norm_backward(
+            slice(&x),
+            slice(&grad),
+            &planes(&shape),
+            slice(&gamma),
+            &mean,
+            &inv,
+        );
+        let channels = Shape::new([mean.len()]);
+        let [x_node, gamma_node, beta_node] = ops.parents;
+        if let Some(node) = x_node {
+            grads.register::<Flex>(node.id, tensor(dx, shape));
+        }
+        if let Some(node) = gamma_node {
+            grads.register::<Flex>(node.id, tensor(dgamma, channels.clone()));
+        }
+        if let Some(node) = beta_node {
+            grads.register::<Flex>(node.id, tensor(dbeta, channels));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Distribution, Int, Tensor, TensorData};
+
+    fn autodiff() -> Device {
+        Device::flex().autodiff()
+    }
+
+    /// `sum(y * mix)` with a weighting that makes every output element matter differently.
+    fn weighted_sum<const D: usize>(y: Tensor<D>) -> Tensor<1> {
+        let dims = y.dims();
+        let count = dims.iter().product::<usize>() as i64;
+        let mix = Tensor::<1, Int>::arange(0..count, &y.device())
+            .float()
+            .mul_scalar(0.37)
+            .sin()
+            .reshape(dims);
+        (y * mix).sum()
+    }
+
+    fn assert_close(what: &str, ours: TensorData, burns: TensorData, tolerance: f32) {
+        assert_eq!(ours.shape(), burns.shape(), "{what} shape");
+        let (a, b) = (
+            ours.as_slice::<f32>().unwrap(),
+            burns.as_slice::<f32>().unwrap(),
+        );
+        let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        for (i, (p, q)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (p - q).abs() <= tolerance * scale,
+                "{what}[{i}]: {p} vs {q}"
+            );
+        }
+    }
+
+    fn batch_norm_train_matches_burn<const D: usize>(shape: [usize; D]) {
+        let device = autodiff();
+        let channels = shape[1];
+        let x = Tensor::<D>::random(shape, Distribution::Uniform(-2.0, 3.0), &device);
+        let gamma = Tensor::<1>::random([channels], Distribution::Uniform(0.5, 1.5), &device);
+        let beta = Tensor::<1>::random([channels], Distribution::Uniform(-1.0, 1.0), &device);
+        let run = |fused: bool| {
+            let (x, gamma, beta) = (
+                x.clone().require_grad(),
+                gamma.clone().require_grad(),
+                beta.clone().require_grad(),
+            );
+            let result = if fused {
+                super::batch_norm_train(x.clone(), &gamma, &beta, 1e-5).expect("applies")
+            } else {
+                burn::tensor::module::batch_norm_train(x.clone(), gamma.clone(), beta.clone(), 1e-5)
+            };
+            let grads = weighted_sum(result.output.clone()).backward();
+            let grad = |t: &Tensor<1>| t.grad(&grads).expect("gradient").into_data();
+            [
+                result.output.into_data(),
+                result.mean.into_data(),
+                result.variance.into_data(),
+                x.grad(&grads).expect("input gradient").into_data(),
+                grad(&gamma),
+                grad(&beta),
+            ]
+        };
+        let (ours, burns) = (run(true), run(false));
+        let names = ["output", "mean", "variance", "dx", "dgamma", "dbeta"];
+        for ((name, a), b) in names.iter().zip(ours).zip(burns) {
+            assert_close(name, a, b, 2e-5);
+        }
+    }
+
+    #[test]
+    fn batch_norm_train_matches_burn_in_2d_and_3d() {
+        autodiff().seed(11);
+        batch_norm_train_matches_burn([2, 3, 9, 13]);
+        batch_norm_train_matches_burn([1, 4, 3, 5, 6]);
+    }
+
+    #[test]
+    fn batch_norm_with_statistics_matches_burn() {
+        let device = Device::flex();
+        device.seed(12);
+        let x = Tensor::<4>::random([2, 3, 7, 5], Distribution::Default, &device);
+        let c = |lo, hi| Tensor::<1>::random([3], Distribution::Uniform(lo, hi), &device);
+        let (gamma, beta, mean, var) = (c(0.5, 1.5), c(-1.0, 1.0), c(-0.5, 0.5), c(0.1, 2.0));
+        let ours = super::batch_norm(x.clone(), [&gamma, &beta, &mean, &var], 1e-5).unwrap();
+        let burns = burn::tensor::module::batch_norm(x, gamma, beta, mean, var, 1e-5);
+        assert_close("output", ours.into_data(), burns.into_data(), 1e-6);
+    }
+
+    #[test]
+    fn rectifiers_match_burn_values_and_gradients() {
+        let device = autodiff();
+        device.seed(13);
+        // Uniform values are never exactly 0, where the two conventions may differ.
+        let x = Tensor::<4>::random([2, 3, 11, 7], Distribution::Uniform(-1.0, 1.0), &device);
+        for slope in [0.0, 0.1] {
+            let run = |fused: bool| {
+                let x = x.clone().require_grad();
+                let y = match (fused, slope) {
+                    (true, _) => super::rectifier(x.clone(), slope as f32).expect("applies"),
+                    (false, 0.0) => burn::tensor::activation::relu(x.clone()),
+                    (false, _) => burn::tensor::activation::leaky_relu(x.clone(), slope),
+                };
+                let grads = weighted_sum(y.clone()).backward();
+                (y.into_data(), x.grad(&grads).expect("gradient").into_data())
+            };
+            let ((y, dx), (y_burn, dx_burn)) = (run(true), run(false));
+            assert_close("output", y, y_burn, 1e-7);
+            assert_close("gradient", dx, dx_burn, 1e-7);
+        }
+    }
+
+    #[test]
+    fn other_dtypes_are_handed_back() {
+        let device = Device::flex();
+        let x = Tensor::<2>::ones([2, 3], &device).cast(burn::tensor::DType::F64);
+        assert!(super::rectifier(x, 0.0).is_err());
+    }
+}
