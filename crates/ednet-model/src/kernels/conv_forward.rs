@@ -6,7 +6,7 @@
 
 use rayon::prelude::*;
 
-use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, unfold_tile, with_columns};
+use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
@@ -68,11 +68,12 @@ unsafe fn tile_product(
 ) {
     let positions = tile.positions(g);
     let columns = g.in_channels * g.kernel_len();
-    unfold_tile(g, x, tile, cols);
+    let (cols, cols_stride) = super::weight_grad::columns(g, x, tile, cols);
     let out_len = g.output_len();
     let offset = tile.n * g.out_channels * out_len + tile.first(g);
     // SAFETY: `out + offset` starts Co rows of `positions` values `out_len` apart inside the
-    // output; `w` is Co x columns row-major; `cols` is columns x positions row-major.
+    // output; `w` is Co x columns row-major; `cols` holds columns rows of
+    // `positions` values `cols_stride` apart.
     unsafe {
         gemm::gemm(
             g.out_channels,
@@ -85,9 +86,9 @@ unsafe fn tile_product(
             w.as_ptr(),
             1,
             columns as isize,
-            cols.as_ptr(),
+            cols,
             1,
-            positions as isize,
+            cols_stride,
             0.0,
             1.0,
             false,
@@ -164,6 +165,11 @@ mod tests {
             // Many small tiles, run in parallel, with a short last one.
             (27 * 13, geometry_2d(3, 3, 4, (40, 13), 3, 1, 1, 1)),
             (1, geometry_2d(1, 2, 3, (9, 9), 3, 2, 1, 1)),
+            // 1 x 1 kernels read the input in place, also by tiles of a few rows; strided or
+            // padded ones are unfolded.
+            (6 * 8 * 2, geometry_2d(2, 6, 5, (8, 8), 1, 1, 0, 1)),
+            (TILE_FLOATS, geometry_2d(1, 3, 4, (9, 7), 1, 2, 0, 1)),
+            (TILE_FLOATS, geometry_2d(1, 3, 4, (5, 6), 1, 1, 1, 1)),
         ] {
             check(g, tile_floats);
         }

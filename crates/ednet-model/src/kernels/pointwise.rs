@@ -5,6 +5,8 @@
 //! Tensors are laid out as `[batch, channels, plane]` ([`Planes`]): every axis after the channel
 //! axis is flattened into one plane.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// Elements handled by one parallel task at least.
@@ -52,28 +54,65 @@ impl Planes {
     }
 }
 
-/// `sum(f(i))` over `0..len`, in f32 blocks of [`BLOCK`] accumulated in f64.
-fn sum(len: usize, f: impl Fn(usize) -> f32) -> f64 {
-    let mut total = 0.0f64;
-    let mut start = 0;
-    while start < len {
-        let end = (start + BLOCK).min(len);
-        let mut lanes = [0.0f32; 16];
-        let mut i = start;
-        while i + 16 <= end {
-            for (lane, slot) in lanes.iter_mut().enumerate() {
-                *slot += f(i + lane);
+/// `sum(f(a[i]))`, in f32 lanes over blocks of [`BLOCK`] accumulated in f64.
+fn sum_of(a: &[f32], f: impl Fn(f32) -> f32) -> f64 {
+    a.chunks(BLOCK)
+        .map(|block| {
+            let mut lanes = [0.0f32; 16];
+            let mut tail = block.chunks_exact(16);
+            for chunk in &mut tail {
+                for (slot, v) in lanes.iter_mut().zip(chunk) {
+                    *slot += f(*v);
+                }
             }
-            i += 16;
-        }
-        let mut block: f32 = lanes.iter().sum();
-        for j in i..end {
-            block += f(j);
-        }
-        total += block as f64;
-        start = end;
+            let rest: f32 = tail.remainder().iter().map(|v| f(*v)).sum();
+            (lanes.iter().sum::<f32>() + rest) as f64
+        })
+        .sum()
+}
+
+/// `sum(f(a[i], b[i]))` over two slices of one length, as [`sum_of`].
+fn sum_of_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f64 {
+    a.chunks(BLOCK)
+        .zip(b.chunks(BLOCK))
+        .map(|(a, b)| {
+            let mut lanes = [0.0f32; 16];
+            let (mut ta, mut tb) = (a.chunks_exact(16), b.chunks_exact(16));
+            for (ca, cb) in (&mut ta).zip(&mut tb) {
+                for ((slot, x), y) in lanes.iter_mut().zip(ca).zip(cb) {
+                    *slot += f(*x, *y);
+                }
+            }
+            let rest: f32 = ta
+                .remainder()
+                .iter()
+                .zip(tb.remainder())
+                .map(|(x, y)| f(*x, *y))
+                .sum();
+            (lanes.iter().sum::<f32>() + rest) as f64
+        })
+        .sum()
+}
+
+/// A vector of `len` values written in parallel, `chunk` values at a time (at least
+/// `min_chunks` chunks per task), by `fill(chunk_index, chunk)`, which must write every value.
+fn build(
+    len: usize,
+    chunk: usize,
+    min_chunks: usize,
+    fill: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync + Send,
+) -> Vec<f32> {
+    let mut out: Vec<MaybeUninit<f32>> = Vec::with_capacity(len);
+    // SAFETY: MaybeUninit needs no initialisation.
+    unsafe { out.set_len(len) };
+    if len > 0 {
+        out.par_chunks_mut(chunk.max(1))
+            .enumerate()
+            .with_min_len(min_chunks.max(1))
+            .for_each(|(index, part)| fill(index, part));
     }
-    total
+    // SAFETY: `fill` wrote every value of every chunk.
+    unsafe { std::mem::transmute::<Vec<MaybeUninit<f32>>, Vec<f32>>(out) }
 }
 
 /// Per-channel mean and biased variance (the mean of squared deviations from the mean).
@@ -82,11 +121,11 @@ pub fn channel_moments(x: &[f32], p: &Planes) -> (Vec<f32>, Vec<f32>) {
     (0..p.channels)
         .into_par_iter()
         .map(|c| {
-            let total: f64 = p.channel(x, c).map(|s| sum(s.len(), |i| s[i])).sum();
+            let total: f64 = p.channel(x, c).map(|s| sum_of(s, |v| v)).sum();
             let mean = (total / count) as f32;
             let squares: f64 = p
                 .channel(x, c)
-                .map(|s| sum(s.len(), |i| (s[i] - mean) * (s[i] - mean)))
+                .map(|s| sum_of(s, |v| (v - mean) * (v - mean)))
                 .sum();
             (mean, (squares / count) as f32)
         })
@@ -95,22 +134,13 @@ pub fn channel_moments(x: &[f32], p: &Planes) -> (Vec<f32>, Vec<f32>) {
 
 /// `x * scale[c] + shift[c]` for every element of channel `c`.
 pub fn scale_shift(x: &[f32], p: &Planes, scale: &[f32], shift: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0f32; x.len()];
-    if p.is_empty() {
-        return out;
-    }
-    out.par_chunks_mut(p.plane)
-        .zip(x.par_chunks(p.plane))
-        .enumerate()
-        .with_min_len(p.planes_per_task())
-        .for_each(|(index, (out, x))| {
-            let c = index % p.channels;
-            let (a, b) = (scale[c], shift[c]);
-            for (o, v) in out.iter_mut().zip(x) {
-                *o = v * a + b;
-            }
-        });
-    out
+    build(x.len(), p.plane, p.planes_per_task(), |index, out| {
+        let c = index % p.channels;
+        let (a, b) = (scale[c], shift[c]);
+        for (o, v) in out.iter_mut().zip(&x[index * p.plane..]) {
+            o.write(v * a + b);
+        }
+    })
 }
 
 /// The per-channel `(scale, shift)` of batch normalisation, `gamma / sqrt(var + eps)` and
@@ -152,45 +182,34 @@ pub fn batch_norm_backward(
             let mut dg = 0.0f64;
             let mut db = 0.0f64;
             for (xs, gs) in p.channel(x, c).zip(p.channel(dy, c)) {
-                db += sum(gs.len(), |i| gs[i]);
-                dg += sum(gs.len(), |i| gs[i] * (xs[i] - m) * s);
+                db += sum_of(gs, |g| g);
+                dg += sum_of_pairs(xs, gs, |x, g| g * (x - m) * s);
             }
             (dg as f32, db as f32)
         })
         .unzip();
     let count = p.per_channel().max(1) as f32;
-    let mut dx = vec![0.0f32; x.len()];
-    if p.is_empty() {
-        return (dx, dgamma, dbeta);
-    }
-    dx.par_chunks_mut(p.plane)
-        .zip(x.par_chunks(p.plane).zip(dy.par_chunks(p.plane)))
-        .enumerate()
-        .with_min_len(p.planes_per_task())
-        .for_each(|(index, (dx, (x, dy)))| {
-            let c = index % p.channels;
-            let (m, s) = (mean[c], inv_std[c]);
-            let (mean_dy, mean_dy_xhat) = (dbeta[c] / count, dgamma[c] / count);
-            let scale = gamma[c] * s;
-            for i in 0..dx.len() {
-                let x_hat = (x[i] - m) * s;
-                dx[i] = scale * (dy[i] - mean_dy - x_hat * mean_dy_xhat);
-            }
-        });
+    let dx = build(x.len(), p.plane, p.planes_per_task(), |index, dx| {
+        let c = index % p.channels;
+        let (m, s) = (mean[c], inv_std[c]);
+        let (mean_dy, mean_dy_xhat) = (dbeta[c] / count, dgamma[c] / count);
+        let scale = gamma[c] * s;
+        let start = index * p.plane;
+        for ((out, x), dy) in dx.iter_mut().zip(&x[start..]).zip(&dy[start..]) {
+            let x_hat = (x - m) * s;
+            out.write(scale * (dy - mean_dy - x_hat * mean_dy_xhat));
+        }
+    });
     (dx, dgamma, dbeta)
 }
 
 /// `x` where `x >= 0`, `slope * x` where `x < 0` (a ReLU for slope 0); NaN stays NaN.
 pub fn rectify(x: &[f32], slope: f32) -> Vec<f32> {
-    let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(TASK_ELEMENTS)
-        .zip(x.par_chunks(TASK_ELEMENTS))
-        .for_each(|(out, x)| {
-            for (o, v) in out.iter_mut().zip(x) {
-                *o = if *v < 0.0 { v * slope } else { *v };
-            }
-        });
-    out
+    build(x.len(), TASK_ELEMENTS, 1, |index, out| {
+        for (o, v) in out.iter_mut().zip(&x[index * TASK_ELEMENTS..]) {
+            o.write(if *v < 0.0 { v * slope } else { *v });
+        }
+    })
 }
 
 /// The input gradient of [`rectify`] from its output `y` (`y > 0` exactly where `x > 0`):

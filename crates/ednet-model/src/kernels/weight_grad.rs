@@ -176,13 +176,13 @@ fn accumulate_tile(
 ) {
     let positions = tile.positions(g);
     let columns = g.in_channels * g.kernel_len();
-    unfold_tile(g, x, tile, cols);
+    let (cols, cols_stride) = self::columns(g, x, tile, cols);
     let out_len = g.output_len();
     let first = tile.first(g);
     let dy_tile = &dy[tile.n * g.out_channels * out_len + first..];
     // SAFETY: dimensions and strides describe in-bounds views: `acc` is Co x columns row-major,
-    // `dy_tile` holds Co rows of `positions` values `out_len` apart, `cols` is columns x
-    // positions row-major (read transposed).
+    // `dy_tile` holds Co rows of `positions` values `out_len` apart, `cols` holds columns rows
+    // of `positions` values `cols_stride` apart (read transposed).
     unsafe {
         gemm::gemm(
             g.out_channels,
@@ -195,8 +195,8 @@ fn accumulate_tile(
             dy_tile.as_ptr(),
             1,
             out_len as isize,
-            cols.as_ptr(),
-            positions as isize,
+            cols,
+            cols_stride,
             1,
             1.0,
             1.0,
@@ -206,6 +206,25 @@ fn accumulate_tile(
             parallelism,
         );
     }
+}
+
+/// The tile's unfolded columns as a matrix of `Ci*K` rows of the tile's positions: a pointer
+/// to its first value and its row stride. A 1 x 1 convolution at stride 1 without padding reads
+/// `x` where it lies (each channel's positions are contiguous); others are unfolded into `cols`.
+/// The pointer is valid while `x` and `cols` are.
+pub(super) fn columns(
+    g: &ConvGeometry,
+    x: &[f32],
+    tile: Tile,
+    cols: &mut Vec<f32>,
+) -> (*const f32, isize) {
+    let pointwise = g.kernel == [1, 1, 1] && g.stride == [1, 1, 1] && g.padding == [0, 0, 0];
+    if pointwise && g.input == g.output {
+        let start = tile.n * g.in_channels * g.input_len() + tile.first(g);
+        return (x[start..].as_ptr(), g.input_len() as isize);
+    }
+    unfold_tile(g, x, tile, cols);
+    (cols.as_ptr(), tile.positions(g) as isize)
 }
 
 /// Fills `cols` (resized to `Ci*K` rows of the tile's positions) with the input values each
@@ -383,6 +402,9 @@ mod tests {
             .unwrap();
         pool.install(|| check_tiled(geometry_2d(2, 3, 2, (31, 20), 3, 2, 1, 1), 27 * 10));
         check_tiled(geometry_2d(1, 2, 2, (9, 9), 3, 1, 1, 1), 1);
+        // 1 x 1 kernels, read in place, by tiles of two rows over three workers.
+        pool.install(|| check_tiled(geometry_2d(2, 6, 5, (11, 8), 1, 1, 0, 1), 6 * 8 * 2));
+        check_tiled(geometry_2d(1, 3, 4, (9, 7), 1, 2, 0, 1), 1);
     }
 
     #[test]
