@@ -5,11 +5,11 @@
 # per-process median, their ratio, and each side's peak RSS.
 #
 # Usage: scripts/bench_vs_pytorch.sh [ROUNDS]   (default 3; needs `cargo build --release`
-#        and python3 with torch)
+#        and python3 with torch; EDNET_BENCH=PATH times another ednet-bench binary)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
-bench=target/release/ednet-bench
+bench=${EDNET_BENCH:-target/release/ednet-bench}
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 row() { # kind height width batch

@@ -215,18 +215,12 @@ pub fn rectify(x: &[f32], slope: f32) -> Vec<f32> {
 /// The input gradient of [`rectify`] from its output `y` (`y > 0` exactly where `x > 0`):
 /// `dy` where `y > 0`, `slope * dy` elsewhere.
 pub fn rectify_backward(y: &[f32], dy: &[f32], slope: f32) -> Vec<f32> {
-    let mut out = vec![0.0f32; y.len()];
-    out.par_chunks_mut(TASK_ELEMENTS)
-        .zip(
-            y.par_chunks(TASK_ELEMENTS)
-                .zip(dy.par_chunks(TASK_ELEMENTS)),
-        )
-        .for_each(|(out, (y, dy))| {
-            for i in 0..out.len() {
-                out[i] = if y[i] > 0.0 { dy[i] } else { dy[i] * slope };
-            }
-        });
-    out
+    build(y.len(), TASK_ELEMENTS, 1, |index, out| {
+        let start = index * TASK_ELEMENTS;
+        for ((o, y), dy) in out.iter_mut().zip(&y[start..]).zip(&dy[start..]) {
+            o.write(if *y > 0.0 { *dy } else { dy * slope });
+        }
+    })
 }
 
 #[cfg(test)]
