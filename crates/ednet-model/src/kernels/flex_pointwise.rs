@@ -19,8 +19,8 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use super::pointwise::{
-    Planes, batch_norm_backward, channel_moments, inv_std, normalising_affine, rectify,
-    rectify_backward, scale_shift,
+    Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
+    normalising_affine, rectify, rectify_backward, scale_shift,
 };
 
 type Ad = Autodiff<Flex>;
@@ -105,6 +105,72 @@ impl Backward<Flex, 1> for RectifierBackward {
             let (y, slope) = ops.state;
             let dx = rectify_backward(slice(&y), slice(&grad), slope);
             grads.register::<Flex>(node.id, tensor(dx, y.shape()));
+        }
+    }
+}
+
+/// Which kind of burn-flex f32 tensor `t` is, without keeping a second reference to it.
+fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
+    operand(t).map(|o| matches!(o, Operand::Tracked(_)))
+}
+
+/// `y + bias` (bias per channel, axis 1), added in place when `y`'s buffer is not shared;
+/// `Err(y)` unless both are burn-flex f32 tensors of the same kind (plain or autodiff).
+pub(super) fn add_bias<const D: usize>(
+    y: Tensor<D>,
+    bias: &Tensor<1>,
+) -> Result<Tensor<D>, Tensor<D>> {
+    let add = |y: &mut FlexTensor, bias: &FlexTensor| {
+        let layout = planes(&y.shape());
+        let bias = values(bias);
+        add_channel_bias(y.storage_mut::<f32>(), &layout, slice(&bias));
+    };
+    match (kind(&y), operand(bias)) {
+        (Some(false), Some(Operand::Plain(b))) => {
+            let mut y = y
+                .try_into_primitive::<Flex>()
+                .expect("checked")
+                .to_contiguous();
+            add(&mut y, &b);
+            Ok(Tensor::from_primitive::<Flex>(y))
+        }
+        (Some(true), Some(Operand::Tracked(b))) => {
+            let y = y.try_into_primitive::<Ad>().expect("checked");
+            let nodes = [y.node(), b.node()];
+            let mut out = y.into_primitive().to_contiguous();
+            add(&mut out, b.primitive());
+            let out = match BiasBackward
+                .prepare::<NoCheckpointing>(nodes)
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(prep) => prep.finish((), out),
+                OpsKind::UnTracked(prep) => prep.finish(out),
+            };
+            Ok(Tensor::from_primitive::<Ad>(out))
+        }
+        _ => Err(y),
+    }
+}
+
+/// The backward of [`add_bias`]: the gradient passes to `y` unchanged; the bias's is its
+/// per-channel sum.
+#[derive(Debug)]
+struct BiasBackward;
+
+impl Backward<Flex, 2> for BiasBackward {
+    type State = ();
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = values(&grads.consume::<Flex>(&ops.node));
+        let [y_node, bias_node] = ops.parents;
+        if let Some(node) = bias_node {
+            let layout = planes(&grad.shape());
+            let sums = channel_sums(slice(&grad), &layout);
+            grads.register::<Flex>(node.id, tensor(sums, Shape::new([layout.channels])));
+        }
+        if let Some(node) = y_node {
+            grads.register::<Flex>(node.id, grad);
         }
     }
 }
@@ -331,6 +397,45 @@ mod tests {
             assert_close("output", y, y_burn, 1e-7);
             assert_close("gradient", dx, dx_burn, 1e-7);
         }
+    }
+
+    #[test]
+    fn bias_matches_burn_and_leaves_shared_buffers_alone() {
+        let device = autodiff();
+        device.seed(14);
+        let y = Tensor::<4>::random([2, 3, 5, 4], Distribution::Default, &device);
+        let bias = Tensor::<1>::random([3], Distribution::Default, &device);
+        let run = |fused: bool| {
+            let (y, bias) = (y.clone().require_grad(), bias.clone().require_grad());
+            let out = if fused {
+                super::add_bias(y.clone(), &bias).expect("applies")
+            } else {
+                y.clone() + bias.clone().reshape([1, 3, 1, 1])
+            };
+            let grads = weighted_sum(out.clone()).backward();
+            let dy = y.grad(&grads).expect("y gradient").into_data();
+            (
+                out.into_data(),
+                dy,
+                bias.grad(&grads).expect("bias gradient").into_data(),
+            )
+        };
+        let (ours, burns) = (run(true), run(false));
+        assert_close("output", ours.0, burns.0, 1e-6);
+        assert_close("y gradient", ours.1, burns.1, 1e-6);
+        assert_close("bias gradient", ours.2, burns.2, 1e-5);
+        // Plain tensors: a buffer that is still referenced elsewhere is copied, not changed.
+        let plain = Device::flex();
+        let y = Tensor::<4>::ones([1, 2, 3, 3], &plain);
+        let kept = y.clone();
+        let bias = Tensor::<1>::from_floats([1.0, -1.0], &plain);
+        let out = super::add_bias(y, &bias).expect("applies");
+        assert_eq!(
+            kept.into_data(),
+            Tensor::<4>::ones([1, 2, 3, 3], &plain).into_data()
+        );
+        let expected = Tensor::<4>::ones([1, 2, 3, 3], &plain) + bias.reshape([1, 2, 1, 1]);
+        assert_eq!(out.into_data(), expected.into_data());
     }
 
     #[test]

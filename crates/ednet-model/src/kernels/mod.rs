@@ -136,12 +136,16 @@ pub fn leaky_relu<const D: usize>(x: Tensor<D>, slope: f64) -> Tensor<D> {
     burn::tensor::activation::leaky_relu(x, slope)
 }
 
-/// `y + bias` broadcast over every axis but the channels (axis 1).
+/// `y + bias` broadcast over every axis but the channels (axis 1): one parallel pass in place
+/// on burn-flex (and a per-channel sum for its gradient), a broadcast add elsewhere.
 #[cfg(feature = "flex")]
 fn add_bias<const D: usize>(y: Tensor<D>, bias: Option<Tensor<1>>) -> Tensor<D> {
-    match bias {
-        None => y,
-        Some(bias) => {
+    let Some(bias) = bias else {
+        return y;
+    };
+    match flex_pointwise::add_bias(y, &bias) {
+        Ok(y) => y,
+        Err(y) => {
             let mut shape = [1usize; D];
             shape[1] = bias.dims()[0];
             y + bias.reshape(shape)

@@ -203,6 +203,28 @@ pub fn batch_norm_backward(
     (dx, dgamma, dbeta)
 }
 
+/// Adds `bias[c]` to every element of channel `c`, in place.
+pub fn add_channel_bias(x: &mut [f32], p: &Planes, bias: &[f32]) {
+    if p.is_empty() {
+        return;
+    }
+    x.par_chunks_mut(p.plane)
+        .enumerate()
+        .with_min_len(p.planes_per_task())
+        .for_each(|(index, plane)| {
+            let b = bias[index % p.channels];
+            plane.iter_mut().for_each(|v| *v += b);
+        });
+}
+
+/// The sum of each channel's elements (a bias's gradient), accumulated as [`sum_of`].
+pub fn channel_sums(x: &[f32], p: &Planes) -> Vec<f32> {
+    (0..p.channels)
+        .into_par_iter()
+        .map(|c| p.channel(x, c).map(|s| sum_of(s, |v| v)).sum::<f64>() as f32)
+        .collect()
+}
+
 /// `x` where `x >= 0`, `slope * x` where `x < 0` (a ReLU for slope 0); NaN stays NaN.
 pub fn rectify(x: &[f32], slope: f32) -> Vec<f32> {
     build(x.len(), TASK_ELEMENTS, 1, |index, out| {
@@ -359,6 +381,31 @@ mod tests {
             });
             assert!((dgamma[c] as f64 - dg).abs() < 1e-3, "dgamma {c}");
             assert!((dbeta[c] as f64 - db).abs() < 1e-3, "dbeta {c}");
+        }
+    }
+
+    #[test]
+    fn channel_bias_and_its_gradient() {
+        let mut x = values(P.len(), 7);
+        let before = x.clone();
+        let bias = [0.5f32, -2.0, 4.0];
+        add_channel_bias(&mut x, &P, &bias);
+        for c in 0..P.channels {
+            for i in 0..P.per_channel() {
+                let k = at(&P, c, i);
+                assert_eq!(x[k], before[k] + bias[c]);
+            }
+        }
+        let sums = channel_sums(&before, &P);
+        for c in 0..P.channels {
+            let naive: f64 = (0..P.per_channel())
+                .map(|i| before[at(&P, c, i)] as f64)
+                .sum();
+            assert!(
+                (sums[c] as f64 - naive).abs() < 1e-5,
+                "{c}: {} vs {naive}",
+                sums[c]
+            );
         }
     }
 
