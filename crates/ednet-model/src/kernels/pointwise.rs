@@ -390,10 +390,10 @@ mod tests {
         let before = x.clone();
         let bias = [0.5f32, -2.0, 4.0];
         add_channel_bias(&mut x, &P, &bias);
-        for c in 0..P.channels {
+        for (c, b) in bias.iter().enumerate() {
             for i in 0..P.per_channel() {
                 let k = at(&P, c, i);
-                assert_eq!(x[k], before[k] + bias[c]);
+                assert_eq!(x[k], before[k] + b);
             }
         }
         let sums = channel_sums(&before, &P);
