@@ -87,3 +87,25 @@ fn kitti_fine_tuning_trains_on_sparse_ground_truth() {
             .is_file()
     );
 }
+
+/// The README's first set-up command, `cargo run --release -p ednet-train -- --config
+/// configs/smoke.toml ...`, must pick the trainer among the package's binaries, and the
+/// config it names must exist.
+#[test]
+fn the_readme_main_command_runs_the_trainer() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).expect("Cargo.toml");
+    let manifest: toml::Table = manifest.parse().expect("valid Cargo.toml");
+    let package = manifest["package"].as_table().expect("[package]");
+    assert_eq!(
+        package.get("default-run").and_then(|v| v.as_str()),
+        Some("ednet-train"),
+        "ednet-train has several binaries: `cargo run -p ednet-train` needs default-run"
+    );
+    let readme = std::fs::read_to_string(root.join("../../README.md")).expect("README.md");
+    assert!(
+        readme.contains("cargo run --release -p ednet-train -- --config configs/smoke.toml"),
+        "the README's main command changed: update this test"
+    );
+    assert!(config_path("smoke.toml").is_file());
+}
