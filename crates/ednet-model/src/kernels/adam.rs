@@ -63,6 +63,7 @@ pub fn fused_adam<const D: usize>(
 
 #[cfg(feature = "flex")]
 mod flex {
+    use super::super::flex_operand::plain;
     use super::{AdamStep, CHUNK, Unfused};
     use burn::backend::{Flex, TensorMetadata};
     use burn::tensor::{DType, Tensor};
@@ -76,12 +77,7 @@ mod flex {
         step: &AdamStep,
     ) -> Result<(Tensor<D>, Tensor<D>, Tensor<D>), Unfused<D>> {
         let dims = param.dims();
-        let applies = |t: &Tensor<D>| {
-            t.dims() == dims
-                && t.clone()
-                    .try_into_primitive::<Flex>()
-                    .is_ok_and(|t| t.dtype() == DType::F32)
-        };
+        let applies = |t: &Tensor<D>| t.dims() == dims && plain(t).is_some();
         let moments_apply = moments
             .as_ref()
             .is_none_or(|(m, v)| applies(m) && applies(v));

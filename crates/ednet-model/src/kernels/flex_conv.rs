@@ -16,12 +16,11 @@
 //! backend, a dtype other than f32), so that the caller can run the layer's own `forward`.
 #![allow(clippy::result_large_err)]
 
+use burn::backend::Flex;
 use burn::backend::TensorMetadata;
 use burn::backend::ops::ModuleOps;
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Flex};
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
-use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn::tensor::{Shape, Tensor, TensorData};
 use burn_autodiff::NodeId;
 use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::checkpoint::strategy::NoCheckpointing;
@@ -31,11 +30,8 @@ use burn_flex::FlexTensor;
 use rayon::prelude::*;
 
 use super::conv_forward::conv_forward;
+use super::flex_operand::{Ad, AdTensor, Operand, operand};
 use super::weight_grad::{ConvGeometry, conv_weight_grad};
-
-/// The autodiff backend these operations are written for.
-type Ad = Autodiff<Flex>;
-type AdTensor = FloatTensor<Ad>;
 
 /// Stride, padding (before, after) and dilation of a convolution, spatial axes as (depth,
 /// height, width).
@@ -198,27 +194,12 @@ enum Operands {
     Tracked(AdTensor, AdTensor),
 }
 
-/// The operands, or `x` back when either is not an f32 burn-flex tensor (plain or autodiff with
-/// the default checkpointing).
+/// The operands, or `x` back when they are not both plain or both autodiff burn-flex f32
+/// tensors.
 fn operands<const D: usize>(x: Tensor<D>, weight: Tensor<D>) -> Result<Operands, Tensor<D>> {
-    let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
-    if let (Ok(xp), Ok(wp)) = (
-        x.clone().try_into_primitive::<Flex>(),
-        weight.clone().try_into_primitive::<Flex>(),
-    ) {
-        return if is_f32(&xp) && is_f32(&wp) {
-            Ok(Operands::Plain(xp, wp))
-        } else {
-            Err(x)
-        };
-    }
-    match (
-        x.clone().try_into_primitive::<Ad>(),
-        weight.try_into_primitive::<Ad>(),
-    ) {
-        (Ok(xp), Ok(wp)) if is_f32(xp.primitive()) && is_f32(wp.primitive()) => {
-            Ok(Operands::Tracked(xp, wp))
-        }
+    match (operand(&x), operand(&weight)) {
+        (Some(Operand::Plain(x)), Some(Operand::Plain(w))) => Ok(Operands::Plain(x, w)),
+        (Some(Operand::Tracked(x)), Some(Operand::Tracked(w))) => Ok(Operands::Tracked(x, w)),
         _ => Err(x),
     }
 }

@@ -7,41 +7,21 @@
 #![allow(clippy::result_large_err)]
 
 use burn::backend::AutodiffBackend;
+use burn::backend::Flex;
 use burn::backend::TensorMetadata;
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Flex};
 use burn::tensor::module::BatchNormTrainOutput;
-use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn::tensor::{Shape, Tensor, TensorData};
 use burn_autodiff::checkpoint::base::Checkpointer;
 use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
+use super::flex_operand::{Ad, Operand, operand, plain, tracked};
 use super::pointwise::{
     Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
     normalising_affine, rectify, rectify_backward, scale_shift,
 };
-
-type Ad = Autodiff<Flex>;
-type AdTensor = FloatTensor<Ad>;
-
-/// A tensor as a plain or an autodiff burn-flex tensor of f32.
-enum Operand {
-    Plain(FlexTensor),
-    Tracked(AdTensor),
-}
-
-fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
-    let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
-    if let Ok(p) = t.clone().try_into_primitive::<Flex>() {
-        return is_f32(&p).then_some(Operand::Plain(p));
-    }
-    match t.clone().try_into_primitive::<Ad>() {
-        Ok(p) if is_f32(p.primitive()) => Some(Operand::Tracked(p)),
-        _ => None,
-    }
-}
 
 /// The contiguous f32 values of a burn-flex tensor.
 fn values(t: &FlexTensor) -> FlexTensor {
@@ -182,16 +162,13 @@ pub(super) fn batch_norm<const D: usize>(
     [gamma, beta, mean, variance]: [&Tensor<1>; 4],
     epsilon: f64,
 ) -> Result<Tensor<D>, Tensor<D>> {
-    let plain = |t: &Tensor<1>| match operand(t) {
-        Some(Operand::Plain(p)) => Some(values(&p)),
-        _ => None,
-    };
-    let (Some(Operand::Plain(xp)), Some(g), Some(b), Some(m), Some(v)) = (
-        operand(&x),
-        plain(gamma),
-        plain(beta),
-        plain(mean),
-        plain(variance),
+    let values_of = |t: &Tensor<1>| plain(t).map(|p| values(&p));
+    let (Some(xp), Some(g), Some(b), Some(m), Some(v)) = (
+        plain(&x),
+        values_of(gamma),
+        values_of(beta),
+        values_of(mean),
+        values_of(variance),
     ) else {
         return Err(x);
     };
@@ -209,13 +186,7 @@ pub(super) fn batch_norm_train<const D: usize>(
     beta: &Tensor<1>,
     epsilon: f64,
 ) -> Result<BatchNormTrainOutput<D>, Tensor<D>> {
-    let tracked = |t: &Tensor<1>| match operand(t) {
-        Some(Operand::Tracked(p)) => Some(p),
-        _ => None,
-    };
-    let (Some(Operand::Tracked(xt)), Some(g), Some(b)) =
-        (operand(&x), tracked(gamma), tracked(beta))
-    else {
+    let (Some(xt), Some(g), Some(b)) = (tracked(&x), tracked(gamma), tracked(beta)) else {
         return Err(x);
     };
     let xv = values(xt.primitive());

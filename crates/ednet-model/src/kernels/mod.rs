@@ -13,6 +13,8 @@ pub mod conv_forward;
 #[cfg(feature = "flex")]
 mod flex_conv;
 #[cfg(feature = "flex")]
+mod flex_operand;
+#[cfg(feature = "flex")]
 mod flex_pointwise;
 pub mod pointwise;
 #[cfg(test)]
