@@ -1,11 +1,12 @@
-//! Convolution weight gradients as one matrix product per tile of output rows.
+//! Convolution weight gradients as one matrix product per tile of output positions.
 //!
 //! For a convolution `y = conv(x, w)` (no groups) the weight gradient is
 //! `dw[co, ci, k] = sum over n and output positions p of dy[n, co, p] * x[n, ci, src(p, k)]`,
 //! where `src(p, k) = p * stride - padding + k * dilation` per spatial axis. Written as matrices,
 //! `dw (Co x Ci*K) = dy (Co x P) * cols (P x Ci*K)` with `cols` the unfolded input ("im2col").
-//! The output positions are cut into tiles of whole rows; each tile's columns are unfolded into a
-//! small buffer and multiplied into an accumulator. Tiles run in parallel on the rayon pool, one
+//! The output positions are cut into tiles (ranges of positions, which may start and end inside
+//! a row); each tile's columns are unfolded into a small buffer and multiplied into an
+//! accumulator. Tiles run in parallel on the rayon pool, one
 //! accumulator per worker, summed at the end.
 //!
 //! Every spatial shape is handled as 3-D (depth, height, width): 2-D convolutions have depth 1.
@@ -76,40 +77,50 @@ pub(super) fn with_columns<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
     })
 }
 
-/// One tile: batch item, output depth index and a range of output rows.
+/// One tile: batch item, output depth index and a range of positions in that depth's output
+/// plane (row-major, so a range may start and end inside a row).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Tile {
     pub(super) n: usize,
     pub(super) depth: usize,
-    pub(super) rows: (usize, usize),
+    pub(super) range: (usize, usize),
 }
 
 impl Tile {
     /// Number of output positions in the tile.
-    pub(super) fn positions(&self, g: &ConvGeometry) -> usize {
-        (self.rows.1 - self.rows.0) * g.output[2]
+    pub(super) fn positions(&self, _g: &ConvGeometry) -> usize {
+        self.range.1 - self.range.0
     }
 
     /// Index of the tile's first output position within one output channel.
     pub(super) fn first(&self, g: &ConvGeometry) -> usize {
-        (self.depth * g.output[1] + self.rows.0) * g.output[2]
+        self.depth * g.output[1] * g.output[2] + self.range.0
     }
 }
 
-/// The output positions cut into tiles of whole rows whose unfolded columns hold at most about
-/// `tile_floats` values (at least one row each).
+/// Positions per tile are a multiple of this (the matrix product's widest register block, so
+/// that no tile ends in a narrow, slower block), except for a plane's last tile.
+const POSITION_BLOCK: usize = 64;
+
+/// The output positions cut into tiles whose unfolded columns hold at most about `tile_floats`
+/// values, or one output row when a row holds more (shorter rows are slower to unfold), rounded
+/// up to whole [`POSITION_BLOCK`]s.
 pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
     let columns = g.in_channels * g.kernel_len();
-    let [_, out_h, out_w] = g.output;
-    let rows_per_tile = (tile_floats / (columns * out_w).max(1)).clamp(1, out_h.max(1));
+    let plane = g.output[1] * g.output[2];
+    let budget = (tile_floats / columns.max(1)).max(g.output[2]);
+    let per_tile = budget
+        .div_ceil(POSITION_BLOCK)
+        .saturating_mul(POSITION_BLOCK)
+        .min(plane.max(1));
     let mut tiles = Vec::new();
     for n in 0..g.batch {
         for depth in 0..g.output[0] {
-            for start in (0..out_h).step_by(rows_per_tile) {
+            for start in (0..plane).step_by(per_tile) {
                 tiles.push(Tile {
                     n,
                     depth,
-                    rows: (start, (start + rows_per_tile).min(out_h)),
+                    range: (start, (start + per_tile).min(plane)),
                 });
             }
         }
@@ -258,20 +269,37 @@ pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Ve
                     }
                     let depth_plane = &channel[id as usize * plane..][..plane];
                     let col_offset = (c * dw) as isize - pw as isize;
-                    for (r, oh) in (tile.rows.0..tile.rows.1).enumerate() {
+                    let mut out_start = 0;
+                    for (oh, ow) in row_spans(tile.range, out_w) {
                         let ih = (oh * sh + b * dh) as isize - ph as isize;
-                        let out = &mut dst[r * out_w..][..out_w];
+                        let out = &mut dst[out_start..][..ow.1 - ow.0];
+                        out_start += out.len();
                         if ih < 0 || ih >= in_h as isize {
                             out.fill(0.0);
                             continue;
                         }
                         let src = &depth_plane[ih as usize * in_w..][..in_w];
-                        copy_row(src, out, sw, col_offset);
+                        let offset = col_offset + (ow.0 * sw) as isize;
+                        copy_row(src, out, sw, offset);
                     }
                 }
             }
         }
     }
+}
+
+/// The rows a range of plane positions covers, each as (row, (first column, end column)).
+fn row_spans(range: (usize, usize), width: usize) -> impl Iterator<Item = (usize, (usize, usize))> {
+    let rows = if range.0 < range.1 {
+        range.0 / width..range.1.div_ceil(width)
+    } else {
+        0..0
+    };
+    rows.map(move |row| {
+        let begin = range.0.max(row * width) - row * width;
+        let end = range.1.min((row + 1) * width) - row * width;
+        (row, (begin, end))
+    })
 }
 
 /// `out[ow] = src[ow * stride + offset]` where that index is inside `src`, 0 elsewhere.
@@ -395,9 +423,38 @@ mod tests {
     }
 
     #[test]
+    fn row_spans_cover_a_range_row_by_row() {
+        let spans: Vec<_> = row_spans((7, 23), 5).collect();
+        assert_eq!(spans, [(1, (2, 5)), (2, (0, 5)), (3, (0, 5)), (4, (0, 3))]);
+        assert_eq!(row_spans((5, 10), 5).collect::<Vec<_>>(), [(1, (0, 5))]);
+        assert_eq!(row_spans((3, 3), 5).count(), 0);
+    }
+
+    #[test]
+    fn tiles_are_whole_position_blocks_covering_every_plane() {
+        // 36 columns, a budget of 150 positions (more than a row of 30).
+        let g = geometry_2d(2, 4, 3, (20, 30), 3, 1, 1, 1);
+        let tiles = tiles(&g, 36 * 150);
+        let plane = 20 * 30;
+        for (n, depth) in [(0, 0), (1, 0)] {
+            let mut mine: Vec<_> = tiles
+                .iter()
+                .filter(|t| (t.n, t.depth) == (n, depth))
+                .collect();
+            mine.sort_by_key(|t| t.range.0);
+            assert_eq!(mine.first().unwrap().range.0, 0);
+            assert_eq!(mine.last().unwrap().range.1, plane);
+            for pair in mine.windows(2) {
+                assert_eq!(pair[0].range.1, pair[1].range.0, "contiguous");
+                assert_eq!(pair[0].positions(&g), 192, "150 rounded up to whole blocks");
+            }
+        }
+    }
+
+    #[test]
     fn many_tiles_and_workers_sum_to_the_same_result() {
-        // Tiles of a few rows: the rows are cut into many tiles, summed by several workers,
-        // including a last tile shorter than the others.
+        // Tiles of 64-128 positions that start and end inside rows, summed by several workers,
+        // including a last tile shorter than the others; strided too.
         check_tiled(geometry_2d(3, 2, 3, (40, 33), 3, 1, 1, 1), 18 * 33 * 3);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(3)
@@ -405,7 +462,7 @@ mod tests {
             .unwrap();
         pool.install(|| check_tiled(geometry_2d(2, 3, 2, (31, 20), 3, 2, 1, 1), 27 * 10));
         check_tiled(geometry_2d(1, 2, 2, (9, 9), 3, 1, 1, 1), 1);
-        // 1 x 1 kernels, read in place, by tiles of two rows over three workers.
+        // 1 x 1 kernels, read in place, by many tiles over three workers.
         pool.install(|| check_tiled(geometry_2d(2, 6, 5, (11, 8), 1, 1, 0, 1), 6 * 8 * 2));
         check_tiled(geometry_2d(1, 3, 4, (9, 7), 1, 2, 0, 1), 1);
     }
