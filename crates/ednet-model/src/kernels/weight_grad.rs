@@ -322,14 +322,30 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
     }
     out[..first].fill(0.0);
     out[last..].fill(0.0);
-    if stride == 1 {
-        let start = (first as isize + offset) as usize;
-        out[first..last].copy_from_slice(&src[start..start + (last - first)]);
-    } else {
-        for (ow, value) in out.iter_mut().enumerate().take(last).skip(first) {
-            *value = src[(ow as isize * stride as isize + offset) as usize];
+    let start = (first as isize * stride as isize + offset) as usize;
+    let out = &mut out[first..last];
+    match stride {
+        1 => out.copy_from_slice(&src[start..start + out.len()]),
+        2 => every_second(&src[start..], out),
+        _ => {
+            for (i, value) in out.iter_mut().enumerate() {
+                *value = src[start + i * stride];
+            }
         }
     }
+}
+
+/// `out[i] = src[2 * i]`, as pairs (which the compiler turns into vector shuffles); `src` holds
+/// at least `2 * out.len() - 1` values.
+fn every_second(src: &[f32], out: &mut [f32]) {
+    let Some((last, body)) = out.split_last_mut() else {
+        return;
+    };
+    let (pairs, _) = src.as_chunks::<2>();
+    for (value, pair) in body.iter_mut().zip(pairs) {
+        *value = pair[0];
+    }
+    *last = src[2 * body.len()];
 }
 
 #[cfg(test)]
@@ -503,5 +519,31 @@ mod tests {
         let mut out = [9.0; 2];
         copy_row(&src, &mut out, 3, 7);
         assert_eq!(out, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn copy_row_matches_its_definition_for_every_stride_and_offset() {
+        for len in 1..12 {
+            let src: Vec<f32> = (0..len).map(|i| i as f32 + 1.0).collect();
+            for out_len in 1..12 {
+                for stride in 1..=3 {
+                    for offset in -5..=5isize {
+                        let mut out = vec![f32::NAN; out_len];
+                        copy_row(&src, &mut out, stride, offset);
+                        let expected: Vec<f32> = (0..out_len)
+                            .map(|ow| {
+                                let i = ow as isize * stride as isize + offset;
+                                if (0..len as isize).contains(&i) {
+                                    src[i as usize]
+                                } else {
+                                    0.0
+                                }
+                            })
+                            .collect();
+                        assert_eq!(out, expected, "len {len} stride {stride} offset {offset}");
+                    }
+                }
+            }
+        }
     }
 }
