@@ -27,10 +27,10 @@ use burn_autodiff::checkpoint::strategy::NoCheckpointing;
 use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
-use rayon::prelude::*;
 
 use super::conv_forward::conv_forward;
 use super::flex_operand::{Ad, AdTensor, Operand, operand};
+use super::pointwise::build;
 use super::weight_grad::{ConvGeometry, conv_weight_grad};
 
 /// Stride, padding (before, after) and dilation of a convolution, spatial axes as (depth,
@@ -144,17 +144,15 @@ fn swap_and_flip(weight: FlexTensor) -> FlexTensor {
     let taps: usize = (2..shape.num_dims()).map(|i| shape[i]).product();
     let weight = weight.to_contiguous();
     let w = weight.as_slice::<f32>().expect("contiguous f32");
-    let mut out = vec![0.0f32; w.len()];
-    out.par_chunks_mut(a_len * taps)
-        .enumerate()
-        .for_each(|(b, row)| {
-            for a in 0..a_len {
-                let src = &w[(a * b_len + b) * taps..][..taps];
-                for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
-                    *dst = *value;
-                }
+    // Each output row `b` is written whole: `a_len` runs of `taps` values.
+    let out = build(w.len(), a_len * taps, 1, |b, row| {
+        for a in 0..a_len {
+            let src = &w[(a * b_len + b) * taps..][..taps];
+            for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
+                dst.write(*value);
             }
-        });
+        }
+    });
     let mut dims: Vec<usize> = (0..shape.num_dims()).map(|i| shape[i]).collect();
     dims.swap(0, 1);
     FlexTensor::from_data(TensorData::new(out, dims))

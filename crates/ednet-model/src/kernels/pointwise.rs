@@ -96,7 +96,7 @@ fn sum_of_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f64 {
 
 /// A vector of `len` values written in parallel, `chunk` values at a time (at least
 /// `min_chunks` chunks per task), by `fill(chunk_index, chunk)`, which must write every value.
-fn build(
+pub(super) fn build(
     len: usize,
     chunk: usize,
     min_chunks: usize,

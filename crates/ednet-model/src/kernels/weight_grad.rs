@@ -148,44 +148,74 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
     if tiles.len() < 2 * workers {
         // Few, large tiles (low resolution, many channels): one accumulator, and the matrix
         // product itself runs on all workers.
-        let mut acc = vec![0.0f32; g.weight_len()];
-        with_columns(|cols| {
-            for tile in &tiles {
-                accumulate_tile(g, x, dy, *tile, cols, &mut acc, gemm::Parallelism::Rayon(0));
-            }
-        });
-        return acc;
+        return sum_of_tiles(g, x, dy, &tiles, gemm::Parallelism::Rayon(0));
     }
     let per_worker = tiles.len().div_ceil(workers);
     let partial: Vec<Vec<f32>> = tiles
         .par_chunks(per_worker)
-        .map(|chunk| {
-            let mut acc = vec![0.0f32; g.weight_len()];
-            with_columns(|cols| {
-                for tile in chunk {
-                    accumulate_tile(g, x, dy, *tile, cols, &mut acc, gemm::Parallelism::None);
-                }
-            });
-            acc
-        })
+        .map(|chunk| sum_of_tiles(g, x, dy, chunk, gemm::Parallelism::None))
         .collect();
     // Summed in chunk order, so that the result does not depend on which worker finished first.
     let mut partial = partial.into_iter();
     let mut total = partial.next().unwrap_or_else(|| vec![0.0; g.weight_len()]);
     for part in partial {
-        total.iter_mut().zip(&part).for_each(|(a, b)| *a += b);
+        total
+            .par_chunks_mut(SUM_CHUNK)
+            .zip(part.par_chunks(SUM_CHUNK))
+            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
     }
     total
 }
 
-/// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major).
-fn accumulate_tile(
+/// Values per parallel task when partial gradients are summed.
+const SUM_CHUNK: usize = 1 << 16;
+
+/// The sum of the tiles' contributions in a fresh accumulator (`Co x Ci*K`, row-major): the
+/// first tile's product initialises it (no zero-filling), the others add to it.
+fn sum_of_tiles(
+    g: &ConvGeometry,
+    x: &[f32],
+    dy: &[f32],
+    tiles: &[Tile],
+    parallelism: gemm::Parallelism,
+) -> Vec<f32> {
+    let len = g.weight_len();
+    let Some((first, rest)) = tiles.split_first() else {
+        return vec![0.0; len];
+    };
+    let mut acc: Vec<std::mem::MaybeUninit<f32>> = Vec::with_capacity(len);
+    // SAFETY: MaybeUninit needs no initialisation.
+    unsafe { acc.set_len(len) };
+    let out = acc.as_mut_ptr().cast::<f32>();
+    with_columns(|cols| {
+        // SAFETY: `out` holds `len` values; the first product writes every one of them without
+        // reading any, the later ones read what the first wrote.
+        unsafe {
+            accumulate_tile(g, x, dy, *first, cols, out, false, parallelism);
+            for tile in rest {
+                accumulate_tile(g, x, dy, *tile, cols, out, true, parallelism);
+            }
+        }
+    });
+    // SAFETY: every value was written by the first tile's product.
+    unsafe { std::mem::transmute::<Vec<std::mem::MaybeUninit<f32>>, Vec<f32>>(acc) }
+}
+
+/// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major),
+/// or writes it there when `add` is false.
+///
+/// # Safety
+/// `acc` must point to `g.weight_len()` writable values, initialised when `add` is true, that
+/// no other thread uses meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn accumulate_tile(
     g: &ConvGeometry,
     x: &[f32],
     dy: &[f32],
     tile: Tile,
     cols: &mut Vec<f32>,
-    acc: &mut [f32],
+    acc: *mut f32,
+    add: bool,
     parallelism: gemm::Parallelism,
 ) {
     let positions = tile.positions(g);
@@ -202,10 +232,10 @@ fn accumulate_tile(
             g.out_channels,
             columns,
             positions,
-            acc.as_mut_ptr(),
+            acc,
             1,
             columns as isize,
-            true,
+            add,
             dy_tile.as_ptr(),
             1,
             out_len as isize,
