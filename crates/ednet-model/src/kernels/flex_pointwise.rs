@@ -45,25 +45,34 @@ fn planes(shape: &Shape) -> Planes {
     }
 }
 
-/// A leaky rectifier (`slope` 0: a ReLU); `Err(x)` when `x` is not a burn-flex f32 tensor.
+/// A leaky rectifier (`slope` 0: a ReLU), computed in place when `x`'s buffer is not shared;
+/// `Err(x)` when `x` is not a burn-flex f32 tensor.
 pub(super) fn rectifier<const D: usize>(x: Tensor<D>, slope: f32) -> Result<Tensor<D>, Tensor<D>> {
-    let forward = |x: &FlexTensor| {
-        let x = values(x);
-        tensor(rectify(slice(&x), slope), x.shape())
+    // In place: a buffer shared with another tensor is copied first (copy on write).
+    let forward = |x: FlexTensor| {
+        let mut y = x.to_contiguous();
+        drop(x);
+        rectify(y.storage_mut::<f32>(), slope);
+        y
     };
-    match operand(&x) {
-        Some(Operand::Plain(p)) => Ok(Tensor::from_primitive::<Flex>(forward(&p))),
-        Some(Operand::Tracked(t)) => {
+    match kind(&x) {
+        Some(false) => {
+            let x = x.try_into_primitive::<Flex>().expect("checked");
+            Ok(Tensor::from_primitive::<Flex>(forward(x)))
+        }
+        Some(true) => {
+            let x = x.try_into_primitive::<Ad>().expect("checked");
+            let node = x.node();
             let out = match RectifierBackward
-                .prepare::<NoCheckpointing>([t.node()])
+                .prepare::<NoCheckpointing>([node])
                 .compute_bound()
                 .stateful()
             {
                 OpsKind::Tracked(prep) => {
-                    let y = forward(t.primitive());
+                    let y = forward(x.into_primitive());
                     prep.finish((y.clone(), slope), y)
                 }
-                OpsKind::UnTracked(prep) => prep.finish(forward(t.primitive())),
+                OpsKind::UnTracked(prep) => prep.finish(forward(x.into_primitive())),
             };
             Ok(Tensor::from_primitive::<Ad>(out))
         }
@@ -367,6 +376,37 @@ mod tests {
             let ((y, dx), (y_burn, dx_burn)) = (run(true), run(false));
             assert_close("output", y, y_burn, 1e-7);
             assert_close("gradient", dx, dx_burn, 1e-7);
+        }
+    }
+
+    #[test]
+    fn rectifiers_leave_shared_buffers_and_views_correct() {
+        for device in [Device::flex(), autodiff()] {
+            device.seed(15);
+            let x = Tensor::<4>::random([2, 3, 6, 5], Distribution::Uniform(-1.0, 1.0), &device);
+            let before = x.to_data();
+            let expected = burn::tensor::activation::leaky_relu(x.clone(), 0.1).into_data();
+            // `x` is still in use: its buffer must not change.
+            let y = super::rectifier(x.clone(), 0.1).expect("applies");
+            assert_close("output", y.into_data(), expected.clone(), 0.0);
+            assert_close("input kept", x.to_data(), before, 0.0);
+            // A strided view and a sub-slice of a larger buffer.
+            let view = x.clone().swap_dims(2, 3);
+            let want = burn::tensor::activation::relu(view.clone()).into_data();
+            assert_close(
+                "view",
+                super::rectifier(view, 0.0).unwrap().into_data(),
+                want,
+                0.0,
+            );
+            let part = x.clone().slice([0..1, 1..3, 0..6, 0..5]);
+            let want = burn::tensor::activation::relu(part.clone()).into_data();
+            assert_close(
+                "slice",
+                super::rectifier(part, 0.0).unwrap().into_data(),
+                want,
+                0.0,
+            );
         }
     }
 

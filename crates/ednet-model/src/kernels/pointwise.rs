@@ -225,13 +225,16 @@ pub fn channel_sums(x: &[f32], p: &Planes) -> Vec<f32> {
         .collect()
 }
 
-/// `x` where `x >= 0`, `slope * x` where `x < 0` (a ReLU for slope 0); NaN stays NaN.
-pub fn rectify(x: &[f32], slope: f32) -> Vec<f32> {
-    build(x.len(), TASK_ELEMENTS, 1, |index, out| {
-        for (o, v) in out.iter_mut().zip(&x[index * TASK_ELEMENTS..]) {
-            o.write(if *v < 0.0 { v * slope } else { *v });
+/// `x` where `x >= 0`, `slope * x` where `x < 0` (a ReLU for slope 0), in place; NaN stays
+/// NaN.
+pub fn rectify(x: &mut [f32], slope: f32) {
+    x.par_chunks_mut(TASK_ELEMENTS).for_each(|part| {
+        for v in part {
+            if *v < 0.0 {
+                *v *= slope;
+            }
         }
-    })
+    });
 }
 
 /// The input gradient of [`rectify`] from its output `y` (`y > 0` exactly where `x > 0`):
@@ -412,10 +415,14 @@ mod tests {
     #[test]
     fn rectifiers_and_their_gradients() {
         let x = [-2.0f32, -0.5, 0.0, 0.5, 3.0, f32::NAN];
-        let leaky = rectify(&x, 0.1);
+        let mut leaky = x;
+        rectify(&mut leaky, 0.1);
         assert_eq!(&leaky[..5], &[-0.2, -0.05, 0.0, 0.5, 3.0]);
         assert!(leaky[5].is_nan(), "NaN must propagate");
-        assert_eq!(&rectify(&x, 0.0)[..5], &[0.0, 0.0, 0.0, 0.5, 3.0]);
+        let mut relu = x;
+        rectify(&mut relu, 0.0);
+        assert_eq!(&relu[..5], &[0.0, 0.0, 0.0, 0.5, 3.0]);
+        assert!(relu[5].is_nan(), "NaN must propagate");
         let dy = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
         let grad = rectify_backward(&leaky[..5], &dy[..5], 0.1);
         let expected = [0.1f32, 0.2, 0.3, 4.0, 5.0];
@@ -432,7 +439,8 @@ mod tests {
             plane: 20_000,
         };
         let x = values(p.len(), 6);
-        let y = rectify(&x, 0.25);
+        let mut y = x.clone();
+        rectify(&mut y, 0.25);
         for (o, v) in y.iter().zip(&x) {
             assert_eq!(*o, if *v < 0.0 { v * 0.25 } else { *v });
         }
