@@ -20,7 +20,7 @@ use burn_flex::FlexTensor;
 use super::flex_operand::{Ad, Operand, operand, plain, tracked};
 use super::pointwise::{
     Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
-    normalising_affine, rectify, rectify_backward, scale_shift,
+    normalising_affine, rectify, rectify_backward, scale_shift, scale_shift_in_place,
 };
 
 /// The contiguous f32 values of a burn-flex tensor.
@@ -164,7 +164,8 @@ impl Backward<Flex, 2> for BiasBackward {
     }
 }
 
-/// Inference-mode batch normalisation with given statistics; `Err(x)` unless every tensor is a
+/// Inference-mode batch normalisation with given statistics, in place where `x`'s buffer is not
+/// shared; `Err(x)` unless every tensor is a
 /// plain burn-flex f32 tensor (on autodiff devices Burn's own operation runs).
 pub(super) fn batch_norm<const D: usize>(
     x: Tensor<D>,
@@ -172,8 +173,8 @@ pub(super) fn batch_norm<const D: usize>(
     epsilon: f64,
 ) -> Result<Tensor<D>, Tensor<D>> {
     let values_of = |t: &Tensor<1>| plain(t).map(|p| values(&p));
-    let (Some(xp), Some(g), Some(b), Some(m), Some(v)) = (
-        plain(&x),
+    let (Some(false), Some(g), Some(b), Some(m), Some(v)) = (
+        kind(&x),
         values_of(gamma),
         values_of(beta),
         values_of(mean),
@@ -181,10 +182,12 @@ pub(super) fn batch_norm<const D: usize>(
     ) else {
         return Err(x);
     };
-    let xp = values(&xp);
     let (scale, shift) = normalising_affine(slice(&g), slice(&b), slice(&m), slice(&v), epsilon);
-    let y = scale_shift(slice(&xp), &planes(&xp.shape()), &scale, &shift);
-    Ok(Tensor::from_primitive::<Flex>(tensor(y, xp.shape())))
+    // In place unless the buffer is shared (copy on write).
+    let mut y = values(&x.try_into_primitive::<Flex>().expect("checked"));
+    let layout = planes(&y.shape());
+    scale_shift_in_place(y.storage_mut::<f32>(), &layout, &scale, &shift);
+    Ok(Tensor::from_primitive::<Flex>(y))
 }
 
 /// Training-mode batch normalisation with the batch's own statistics on autodiff burn-flex

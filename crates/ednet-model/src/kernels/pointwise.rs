@@ -143,6 +143,21 @@ pub fn scale_shift(x: &[f32], p: &Planes, scale: &[f32], shift: &[f32]) -> Vec<f
     })
 }
 
+/// [`scale_shift`] in place.
+pub fn scale_shift_in_place(x: &mut [f32], p: &Planes, scale: &[f32], shift: &[f32]) {
+    if p.is_empty() {
+        return;
+    }
+    x.par_chunks_mut(p.plane)
+        .enumerate()
+        .with_min_len(p.planes_per_task())
+        .for_each(|(index, plane)| {
+            let c = index % p.channels;
+            let (a, b) = (scale[c], shift[c]);
+            plane.iter_mut().for_each(|v| *v = *v * a + b);
+        });
+}
+
 /// The per-channel `(scale, shift)` of batch normalisation, `gamma / sqrt(var + eps)` and
 /// `beta - mean * scale`.
 pub fn normalising_affine(
@@ -445,9 +460,14 @@ mod tests {
             assert_eq!(*o, if *v < 0.0 { v * 0.25 } else { *v });
         }
         let scale = [1.0, 2.0, 3.0, 4.0, 5.0];
-        let s = scale_shift(&x, &p, &scale, &[0.0; 5]);
+        let shift = [-1.0, 0.5, 0.0, 2.0, -3.0];
+        let s = scale_shift(&x, &p, &scale, &shift);
         for k in [0, 19_999, 20_000, 99_999, 100_000, 199_999] {
-            assert_eq!(s[k], x[k] * scale[(k / p.plane) % 5]);
+            let c = (k / p.plane) % 5;
+            assert_eq!(s[k], x[k] * scale[c] + shift[c]);
         }
+        let mut in_place = x.clone();
+        scale_shift_in_place(&mut in_place, &p, &scale, &shift);
+        assert_eq!(in_place, s);
     }
 }
