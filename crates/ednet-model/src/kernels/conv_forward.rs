@@ -66,7 +66,7 @@ unsafe fn tile_product(
     out: OutPtr,
     parallelism: gemm::Parallelism,
 ) {
-    let positions = tile.positions(g);
+    let positions = tile.positions();
     let columns = g.in_channels * g.kernel_len();
     let (cols, cols_stride) = super::weight_grad::columns(g, x, tile, cols);
     let out_len = g.output_len();

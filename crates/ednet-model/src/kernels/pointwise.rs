@@ -145,17 +145,21 @@ pub fn scale_shift(x: &[f32], p: &Planes, scale: &[f32], shift: &[f32]) -> Vec<f
 
 /// [`scale_shift`] in place.
 pub fn scale_shift_in_place(x: &mut [f32], p: &Planes, scale: &[f32], shift: &[f32]) {
+    for_each_plane(x, p, |c, plane| {
+        let (a, b) = (scale[c], shift[c]);
+        plane.iter_mut().for_each(|v| *v = *v * a + b);
+    });
+}
+
+/// Runs `f(channel, plane)` on every plane of `x`, in parallel.
+fn for_each_plane(x: &mut [f32], p: &Planes, f: impl Fn(usize, &mut [f32]) + Sync + Send) {
     if p.is_empty() {
         return;
     }
     x.par_chunks_mut(p.plane)
         .enumerate()
         .with_min_len(p.planes_per_task())
-        .for_each(|(index, plane)| {
-            let c = index % p.channels;
-            let (a, b) = (scale[c], shift[c]);
-            plane.iter_mut().for_each(|v| *v = *v * a + b);
-        });
+        .for_each(|(index, plane)| f(index % p.channels, plane));
 }
 
 /// The per-channel `(scale, shift)` of batch normalisation, `gamma / sqrt(var + eps)` and
@@ -220,16 +224,10 @@ pub fn batch_norm_backward(
 
 /// Adds `bias[c]` to every element of channel `c`, in place.
 pub fn add_channel_bias(x: &mut [f32], p: &Planes, bias: &[f32]) {
-    if p.is_empty() {
-        return;
-    }
-    x.par_chunks_mut(p.plane)
-        .enumerate()
-        .with_min_len(p.planes_per_task())
-        .for_each(|(index, plane)| {
-            let b = bias[index % p.channels];
-            plane.iter_mut().for_each(|v| *v += b);
-        });
+    for_each_plane(x, p, |c, plane| {
+        let b = bias[c];
+        plane.iter_mut().for_each(|v| *v += b);
+    });
 }
 
 /// The sum of each channel's elements (a bias's gradient), accumulated as [`sum_of`].

@@ -88,7 +88,7 @@ pub(super) struct Tile {
 
 impl Tile {
     /// Number of output positions in the tile.
-    pub(super) fn positions(&self, _g: &ConvGeometry) -> usize {
+    pub(super) fn positions(&self) -> usize {
         self.range.1 - self.range.0
     }
 
@@ -218,7 +218,7 @@ unsafe fn accumulate_tile(
     add: bool,
     parallelism: gemm::Parallelism,
 ) {
-    let positions = tile.positions(g);
+    let positions = tile.positions();
     let columns = g.in_channels * g.kernel_len();
     let (cols, cols_stride) = self::columns(g, x, tile, cols);
     let out_len = g.output_len();
@@ -268,13 +268,13 @@ pub(super) fn columns(
         return (x[start..].as_ptr(), g.input_len() as isize);
     }
     unfold_tile(g, x, tile, cols);
-    (cols.as_ptr(), tile.positions(g) as isize)
+    (cols.as_ptr(), tile.positions() as isize)
 }
 
 /// Fills `cols` (resized to `Ci*K` rows of the tile's positions) with the input values each
 /// output position of the tile reads, zeros where the kernel falls into the padding.
 pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Vec<f32>) {
-    let positions = tile.positions(g);
+    let positions = tile.positions();
     // Every element is written below, so a reused buffer needs no clearing.
     cols.resize(g.in_channels * g.kernel_len() * positions, 0.0);
     let [in_d, in_h, in_w] = g.input;
@@ -492,7 +492,7 @@ mod tests {
             assert_eq!(mine.last().unwrap().range.1, plane);
             for pair in mine.windows(2) {
                 assert_eq!(pair[0].range.1, pair[1].range.0, "contiguous");
-                assert_eq!(pair[0].positions(&g), 192, "150 rounded up to whole blocks");
+                assert_eq!(pair[0].positions(), 192, "150 rounded up to whole blocks");
             }
         }
     }
