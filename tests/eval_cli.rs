@@ -10,7 +10,7 @@ use ednet_data::dataset::{DatasetSpec, Split};
 use ednet_data::disparity::{DisparityMap, read_disparity, write_disparity};
 use ednet_data::image_io::read_rgb;
 use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
-use ednet_model::inference::predict_pair;
+use ednet_eval::inference::predict_pair;
 use ednet_model::weights::{load_weights, save_pytorch_safetensors};
 use ednet_model::{EdNet, EdNetConfig};
 

@@ -6,7 +6,8 @@ use std::sync::Mutex;
 use serde::Serialize;
 
 use crate::disparity::{DisparityFormat, decode_kitti_disparity};
-use crate::error::{DataError, Result, read_file};
+use crate::error::{DataError, Result};
+use crate::fs::read_file;
 use crate::loader::read_sample;
 use crate::pfm::decode_pfm;
 use crate::sample::StereoSample;

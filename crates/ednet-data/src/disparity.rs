@@ -9,7 +9,8 @@ use std::path::Path;
 
 use image::{DynamicImage, ImageBuffer, ImageFormat, Luma};
 
-use crate::error::{DataError, Result, read_file, write_file_atomically};
+use crate::error::{DataError, Result};
+use crate::fs::{read_file, write_file_atomically};
 use crate::pfm::{self, PfmImage};
 
 /// A single-channel disparity map in pixels, rows top-to-bottom.

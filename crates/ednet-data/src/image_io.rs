@@ -5,7 +5,8 @@ use std::path::Path;
 
 use image::{DynamicImage, ImageFormat};
 
-use crate::error::{DataError, Result, read_file, write_file_atomically};
+use crate::error::{DataError, Result};
+use crate::fs::{read_file, write_file_atomically};
 
 /// An 8-bit RGB image, rows top-to-bottom, channels interleaved (`R G B R G B ...`).
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -9,12 +9,14 @@
 //! - [`loader`]: a deterministic, multi-threaded batch loader.
 //! - [`synth`] and [`synth_tree`]: synthetic stereo scenes with exact ground truth, written
 //!   as Scene Flow or KITTI trees.
+//! - [`fs`]: whole-file reads and atomic writes.
 //! - [`check`]: dataset verification and disparity statistics (`ednet-data check|stats`).
 
 pub mod check;
 pub mod dataset;
 pub mod disparity;
 pub mod error;
+pub mod fs;
 pub mod image_io;
 pub mod loader;
 pub mod pfm;

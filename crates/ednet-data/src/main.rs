@@ -1,7 +1,7 @@
 //! `ednet-data`: generate synthetic datasets, verify dataset trees, and inspect disparity
 //! files. A thin layer over the `ednet_data` library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use ednet_data::check::{SplitReport, check_samples, file_stats};
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Pass, Split};
+use ednet_data::fs::write_output;
 use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
 
 /// Stereo dataset tools for EDNet.
@@ -89,9 +90,10 @@ enum Command {
         /// Decoding threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
-        /// Print one JSON object instead of a table.
-        #[arg(long)]
-        json: bool,
+        /// Write one JSON object to this file instead of printing a table (`-`: standard
+        /// output; a bare `--json`, the old form, means `-`).
+        #[arg(long, num_args = 0..=1)]
+        json: Option<Option<PathBuf>>,
     },
     /// Print one JSON object with width, height, channels, valid, min, max, mean of a PFM or
     /// KITTI 16-bit PNG disparity file (PFM: non-finite invalid; PNG: 0 invalid).
@@ -193,7 +195,16 @@ fn run(cli: Cli) -> Result<ExitCode> {
                     )
                 }
             };
-            check(&spec, &splits, max_disp, threads, json)
+            let json = json.map(|path| {
+                path.unwrap_or_else(|| {
+                    eprintln!(
+                        "ednet-data: warning: a bare --json is the old form; write --json - \
+                         for standard output or --json FILE"
+                    );
+                    PathBuf::from("-")
+                })
+            });
+            check(&spec, &splits, max_disp, threads, json.as_deref())
         }
         Command::Stats { file } => {
             let stats = file_stats(&file)?;
@@ -208,8 +219,10 @@ fn check(
     splits: &[(&str, Split)],
     max_disp: f32,
     threads: usize,
-    json: bool,
+    json: Option<&Path>,
 ) -> Result<ExitCode> {
+    // The table goes to standard output unless the JSON does.
+    let table = json.is_none_or(|p| p.as_os_str() != "-");
     let mut results = serde_json::Map::new();
     let mut ok = true;
     for (name, split) in splits {
@@ -217,14 +230,14 @@ fn check(
             Ok(samples) => {
                 let report = check_samples(&samples, max_disp, threads);
                 ok &= !report.has_problems();
-                if !json {
+                if table {
                     print_report(name, &report);
                 }
                 serde_json::to_value(&report).context("serialising the report")?
             }
             Err(e) => {
                 ok = false;
-                if !json {
+                if table {
                     println!("{name}: cannot index: {e}");
                 }
                 serde_json::json!({ "error": e.to_string() })
@@ -232,9 +245,11 @@ fn check(
         };
         results.insert((*name).to_string(), entry);
     }
-    if json {
-        println!("{}", serde_json::json!({ "ok": ok, "splits": results }));
-    } else {
+    if let Some(path) = json {
+        let value = serde_json::json!({ "ok": ok, "splits": results });
+        write_output(path, &format!("{value}\n"))?;
+    }
+    if table {
         println!(
             "{}",
             if ok {

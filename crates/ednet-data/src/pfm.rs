@@ -10,7 +10,8 @@
 
 use std::path::Path;
 
-use crate::error::{DataError, Result, read_file, write_file_atomically};
+use crate::error::{DataError, Result};
+use crate::fs::{read_file, write_file_atomically};
 
 /// A decoded PFM image: `channels` float samples per pixel, rows top-to-bottom.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,7 +1,8 @@
 //! What evaluation reads from a training configuration: `[dataset]` and `[model]`. The
-//! training sections are accepted (and checked by `ednet-train`); anything else is refused
-//! with its name and line.
+//! training sections ([`TRAINING_SECTIONS`]) are accepted (and checked by `ednet-train`);
+//! anything else is refused with its name and line.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use ednet_data::dataset::DatasetSpec;
@@ -29,18 +30,37 @@ pub enum EvalConfigError {
     },
 }
 
+/// The sections of a training configuration besides `[dataset]` and `[model]`: evaluation
+/// accepts and ignores them. The one list of their names (`ednet-train`'s configuration has
+/// exactly these, which its tests check).
+pub const TRAINING_SECTIONS: [&str; 5] =
+    ["train", "optimizer", "schedule", "validation", "checkpoint"];
+
 #[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-#[allow(dead_code)]
 struct Raw {
     dataset: DatasetSpec,
     #[serde(default)]
     model: EdNetConfig,
-    train: Option<toml::Value>,
-    optimizer: Option<toml::Value>,
-    schedule: Option<toml::Value>,
-    validation: Option<toml::Value>,
-    checkpoint: Option<toml::Value>,
+    /// Every other top-level key.
+    #[serde(flatten)]
+    other: BTreeMap<String, toml::Value>,
+}
+
+/// The 1-based line where top-level key or table `name` first appears in `text`.
+fn line_of(text: &str, name: &str) -> Option<usize> {
+    text.lines()
+        .position(|line| {
+            let line = line.trim_start();
+            let header = line
+                .strip_prefix('[')
+                .map(|rest| rest.trim_start_matches('[').trim_start());
+            let key = header.unwrap_or(line);
+            key.strip_prefix(name).is_some_and(|rest| {
+                let rest = rest.trim_start();
+                rest.starts_with(']') || rest.starts_with('.') || rest.starts_with('=')
+            })
+        })
+        .map(|i| i + 1)
 }
 
 /// The dataset (paths resolved against the config file's folder) and the network.
@@ -64,6 +84,17 @@ impl EvalConfig {
             message,
         };
         let raw: Raw = toml::from_str(&text).map_err(|e| parse_err(e.to_string()))?;
+        if let Some(unknown) = raw
+            .other
+            .keys()
+            .find(|k| !TRAINING_SECTIONS.contains(&k.as_str()))
+        {
+            let at = line_of(&text, unknown).map_or(String::new(), |l| format!(" at line {l}"));
+            return Err(parse_err(format!(
+                "unknown section `{unknown}`{at}: expected dataset, model, {}",
+                TRAINING_SECTIONS.join(", ")
+            )));
+        }
         raw.model.validate().map_err(parse_err)?;
         let base = path.parent().unwrap_or(Path::new("."));
         Ok(EvalConfig {

@@ -5,17 +5,17 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::inference::{InferenceError, predict_pair};
 use burn::tensor::Device;
 use ednet_data::disparity::{DisparityMap, read_disparity};
 use ednet_data::image_io::{read_rgb, write_rgb_png};
 use ednet_data::sample::StereoSample;
 use ednet_model::EdNet;
-use ednet_model::inference::{InferenceError, predict_pair};
 
 use crate::metrics::{ErrorCounts, SizeMismatch};
 use crate::report::{EvalReport, ImageResult};
-use crate::resources::peak_rss_mb;
 use crate::visualize::error_panel;
+use ednet_backend::resources::peak_rss_mb;
 
 /// Why an evaluation cannot proceed.
 #[derive(Debug, thiserror::Error)]

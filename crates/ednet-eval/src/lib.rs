@@ -8,14 +8,15 @@
 //! - [`colormap`]: KITTI-style disparity colouring.
 //! - [`predictions`]: writing a prediction as PFM, KITTI 16-bit PNG and colour PNG.
 //! - [`config`]: the `[dataset]` and `[model]` of a training configuration.
-//! - [`resources`]: peak memory of the process.
+//! - [`inference`]: a stereo pair of any size through the network (normalise, pad to 64,
+//!   predict, crop back).
 
 pub mod colormap;
 pub mod config;
 pub mod evaluate;
+pub mod inference;
 pub mod metrics;
 pub mod predictions;
 pub mod report;
-pub mod resources;
 pub mod submission;
 pub mod visualize;

@@ -3,12 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::inference::predict_pair;
 use burn::tensor::Device;
 use ednet_data::disparity::write_kitti_disparity;
 use ednet_data::image_io::read_rgb;
 use ednet_data::sample::StereoSample;
 use ednet_model::EdNet;
-use ednet_model::inference::predict_pair;
 
 use crate::evaluate::EvalError;
 use crate::predictions::for_kitti_png;

@@ -37,6 +37,9 @@ impl Variant {
         Variant::F,
     ];
 
+    /// The paper's names, in the order of [`Variant::ALL`].
+    pub const NAMES: [&'static str; 6] = ["NRS", "NRCo", "NR", "NA", "NS", "F"];
+
     /// The paper's name (`EDNet-F` is `F`).
     pub fn name(self) -> &'static str {
         match self {
@@ -142,5 +145,19 @@ impl EdNetConfig {
         32 + self.levels()
             * (usize::from(self.variant.correlation())
                 + usize::from(self.variant.squeezed_concatenation()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_the_variants_names_in_order_and_parse_back() {
+        for (variant, name) in Variant::ALL.into_iter().zip(Variant::NAMES) {
+            assert_eq!(variant.name(), name);
+            assert_eq!(name.parse::<Variant>(), Ok(variant));
+            assert_eq!(format!("EDNet-{name}").parse::<Variant>(), Ok(variant));
+        }
     }
 }

@@ -3,19 +3,20 @@
 //! every Burn backend, with every ablation variant of the paper as a config switch.
 //!
 //! - [`config`]: [`EdNetConfig`] and the [`Variant`]s of Table I.
-//! - [`blocks`]: ResBlock, conv helpers, cost volumes, warp, attention, hourglass, residual
-//!   module, PyTorch-semantics batch norm.
-//! - [`model`]: [`EdNet`] itself.
-//! - [`backend`]: run-time backend selection.
-//! - [`cpu`]: CPU worker threads and flushing of subnormal floats.
+//! - [`blocks`]: the layers (convolutions whose `forward` takes the fast CPU path where it
+//!   exists), ResBlock, cost volumes, warp, attention, hourglass, residual module,
+//!   PyTorch-semantics batch norm.
+//! - [`model`]: [`EdNet`] itself, its forward as five named stages.
+//! - [`param_ids`]: parameter ids derived from module paths.
+//! - [`weights`]: the PyTorch key map, import and export.
+//! - [`summary`]: parameter counts.
+//!
+//! Backends, devices, the CPU runtime and the kernels live in `ednet-backend`.
 
-pub mod backend;
 pub mod blocks;
 pub mod config;
-pub mod cpu;
-pub mod inference;
-pub mod kernels;
 pub mod model;
+pub mod param_ids;
 pub mod summary;
 pub mod weights;
 

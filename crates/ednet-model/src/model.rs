@@ -1,18 +1,17 @@
 //! EDNet: encoder, combined volume, aggregation, decoder, residual refinement.
 
-use crate::kernels;
-use crate::kernels::relu;
 use burn::module::Module;
-use burn::nn::conv::{Conv2d, ConvTranspose2d};
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 
-use crate::blocks::conv::{ConvLeaky, UpConv, conv2d, iconv};
+use crate::blocks::conv::{ConvLeaky, UpConv, iconv};
 use crate::blocks::cost_volume::{SqueezedConcatenation, correlation_volume};
+use crate::blocks::layers::{Conv2d, ConvSpec, ConvTranspose2d, relu};
 use crate::blocks::res_block::ResBlock;
-use crate::blocks::residual::ResidualModule;
+use crate::blocks::residual::{ResidualModule, ResidualSpec};
 use crate::config::EdNetConfig;
+use crate::param_ids::{Materialise, PathDerivedIds};
 
 /// The four predictions of a training forward, all `[N, 1, h, w]` in full-resolution
 /// pixel units.
@@ -102,52 +101,42 @@ pub struct EdNet {
     pub use_correlation: bool,
 }
 
-/// Forces every lazily initialised parameter to take its value.
-struct Materialise;
-
-impl burn::module::ModuleVisitor for Materialise {
-    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-        let _ = param.val();
-    }
+/// What the encoder computes for one view: its features at 1/2, 1/4 and 1/8.
+#[derive(Debug, Clone)]
+pub struct Features {
+    /// `conv1`: `[N, 64, H/2, W/2]`.
+    pub conv1: Tensor<4>,
+    /// `conv2`: `[N, 128, H/4, W/4]`.
+    pub conv2: Tensor<4>,
+    /// `conv3`: `[N, 256, H/8, W/8]`.
+    pub conv3: Tensor<4>,
 }
 
-/// Gives every parameter an id derived from its module path (FNV-1a of the dotted path), so
-/// that ids, and with them optimiser states keyed by id, are the same in every process.
-struct PathDerivedIds {
-    path: Vec<String>,
+/// The 2-D aggregation encoder's outputs, from 1/8 to 1/64 (the decoder's skips).
+#[derive(Debug, Clone)]
+pub struct Aggregated {
+    /// `conv3_1`: `[N, 256, H/8, W/8]`.
+    pub conv3_1: Tensor<4>,
+    /// `conv4_1`: `[N, 512, H/16, W/16]`.
+    pub conv4_1: Tensor<4>,
+    /// `conv5_1`: `[N, 512, H/32, W/32]`.
+    pub conv5_1: Tensor<4>,
+    /// `conv6_1`: `[N, 1024, H/64, W/64]`.
+    pub conv6_1: Tensor<4>,
 }
 
-impl burn::module::ModuleMapper for PathDerivedIds {
-    fn enter_module(&mut self, name: &str, _container_type: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(
-        &mut self,
-        param: burn::module::Param<Tensor<D>>,
-    ) -> burn::module::Param<Tensor<D>> {
-        let (_, tensor, mapper) = param.consume();
-        let id = burn::module::ParamId::from(path_hash(&self.path.join(".")));
-        burn::module::Param::from_mapped_value(id, tensor, mapper)
-    }
-}
-
-/// FNV-1a, 64 bits.
-fn path_hash(path: &str) -> u64 {
-    path.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
-/// What the encoder computes for one view.
-struct Features {
-    conv1: Tensor<4>,
-    conv2: Tensor<4>,
-    conv3: Tensor<4>,
+/// What the decoder hands to the refinement: the 1/8 prediction and the decoder features
+/// of the three finer scales.
+#[derive(Debug, Clone)]
+pub struct Decoded {
+    /// The 1/8 prediction `[N, 1, H/8, W/8]` (full-resolution pixel units).
+    pub eighth: Tensor<4>,
+    /// `iconv2`: `[N, 64, H/4, W/4]`.
+    pub iconv2: Tensor<4>,
+    /// `iconv1`: `[N, 32, H/2, W/2]`.
+    pub iconv1: Tensor<4>,
+    /// `iconv0`: `[N, 32, H, W]`.
+    pub iconv0: Tensor<4>,
 }
 
 /// Bilinear x2 upsampling with `align_corners = false`; values are not rescaled.
@@ -171,15 +160,15 @@ impl EdNet {
             panic!("invalid EDNet configuration: {e}");
         }
         let v = config.variant;
-        let residual = |scale: usize, channels: usize| {
+        let residual = |scale: usize, feature_channels: usize| {
             v.residual().then(|| {
-                ResidualModule::new(
+                ResidualSpec {
                     scale,
-                    channels,
-                    v.attention(),
-                    config.error_maps_at.contains(&scale),
-                    device,
-                )
+                    feature_channels,
+                    attention: v.attention(),
+                    error_map: config.error_maps_at.contains(&scale),
+                }
+                .init(device)
             })
         };
         EdNet {
@@ -212,7 +201,7 @@ impl EdNet {
             iconv2: iconv(192, 64, device),
             iconv1: iconv(96, 32, device),
             iconv0: iconv(19, 32, device),
-            disp3: conv2d(128, 1, 3, 1, false, device),
+            disp3: ConvSpec::new(128, 1, 3).without_bias().init(device),
             res_submodule_2: residual(2, 64),
             res_submodule_1: residual(1, 32),
             res_submodule_0: residual(0, 32),
@@ -239,7 +228,9 @@ impl EdNet {
         self.map(&mut PathDerivedIds { path: Vec::new() })
     }
 
-    fn encode(&self, image: Tensor<4>) -> Features {
+    /// Stage 1, the encoder (weights shared by both views): `[N, 3, H, W]` to features at
+    /// 1/2, 1/4 and 1/8.
+    pub fn features(&self, image: Tensor<4>) -> Features {
         let conv1 = self.conv1.forward(image);
         let conv2 = self.conv2.forward(conv1.clone());
         let conv3 = self.conv3.forward(conv2.clone());
@@ -250,8 +241,9 @@ impl EdNet {
         }
     }
 
-    /// Section III-B: [redir (32), correlation (D), squeezed concatenation (D)] at 1/8.
-    fn combined_volume(&self, left: Tensor<4>, right: Tensor<4>) -> Tensor<4> {
+    /// Stage 2, the combined cost volume of Section III-B at 1/8: [redir (32), correlation
+    /// (D), squeezed concatenation (D)] of the two views' `conv3` features.
+    pub fn cost_volume(&self, left: Tensor<4>, right: Tensor<4>) -> Tensor<4> {
         let mut parts = vec![self.conv_redir.forward(left.clone())];
         if self.use_correlation {
             parts.push(correlation_volume(left.clone(), right.clone(), self.levels));
@@ -266,53 +258,81 @@ impl EdNet {
         Tensor::cat(parts, 1)
     }
 
-    /// One refinement step: upsample the coarser prediction and add the residual.
-    fn refine(
-        module: &Option<ResidualModule>,
-        coarse: Tensor<4>,
+    /// Stage 3, the 2-D aggregation encoder: the combined volume down to 1/64.
+    pub fn aggregation(&self, volume: Tensor<4>) -> Aggregated {
+        let conv3_1 = self.conv3_1.forward(volume);
+        let conv4_1 = self.conv4_1.forward(self.conv4.forward(conv3_1.clone()));
+        let conv5_1 = self.conv5_1.forward(self.conv5.forward(conv4_1.clone()));
+        let conv6_1 = self.conv6_1.forward(self.conv6.forward(conv5_1.clone()));
+        Aggregated {
+            conv3_1,
+            conv4_1,
+            conv5_1,
+            conv6_1,
+        }
+    }
+
+    /// Stage 4, the decoder: `upconv` + skip + `iconv` from 1/64 to full resolution, and the
+    /// 1/8 prediction. `left_features` and `left` (the normalised left image) give the skips
+    /// of the three finest scales.
+    pub fn decoder(
+        &self,
+        aggregated: Aggregated,
+        left_features: &Features,
         left: &Tensor<4>,
-        right: &Tensor<4>,
-        feature: Tensor<4>,
-    ) -> Tensor<4> {
-        let up = upsample2(coarse);
-        match module {
-            Some(m) => relu(up.clone() + m.forward(left.clone(), right.clone(), up, feature)),
-            None => relu(up),
+    ) -> Decoded {
+        let step = |up: &UpConv, i: &ConvTranspose2d, x: Tensor<4>, skip: Tensor<4>| {
+            i.forward(Tensor::cat(vec![up.forward(x), skip], 1))
+        };
+        let a = aggregated;
+        let iconv5 = step(&self.upconv5, &self.iconv5, a.conv6_1, a.conv5_1);
+        let iconv4 = step(&self.upconv4, &self.iconv4, iconv5, a.conv4_1);
+        let iconv3 = step(&self.upconv3, &self.iconv3, iconv4, a.conv3_1);
+        let eighth = relu(self.disp3.forward(iconv3.clone()));
+        let f = left_features;
+        let iconv2 = step(&self.upconv2, &self.iconv2, iconv3, f.conv2.clone());
+        let iconv1 = step(&self.upconv1, &self.iconv1, iconv2.clone(), f.conv1.clone());
+        let iconv0 = step(&self.upconv0, &self.iconv0, iconv1.clone(), left.clone());
+        Decoded {
+            eighth,
+            iconv2,
+            iconv1,
+            iconv0,
+        }
+    }
+
+    /// Stage 5, residual refinement, coarse to fine: each scale upsamples the coarser
+    /// prediction and adds its residual module's output (or only upsamples, in the variants
+    /// without residual modules).
+    pub fn refinement(&self, decoded: Decoded, left: &Tensor<4>, right: &Tensor<4>) -> MultiScale {
+        let d = decoded;
+        let refine = |module: &Option<ResidualModule>, coarse: Tensor<4>, feature: Tensor<4>| {
+            let up = upsample2(coarse);
+            match module {
+                Some(m) => relu(up.clone() + m.forward(left.clone(), right.clone(), up, feature)),
+                None => relu(up),
+            }
+        };
+        let quarter = refine(&self.res_submodule_2, d.eighth.clone(), d.iconv2);
+        let half = refine(&self.res_submodule_1, quarter.clone(), d.iconv1);
+        let full = refine(&self.res_submodule_0, half.clone(), d.iconv0);
+        MultiScale {
+            full,
+            half,
+            quarter,
+            eighth: d.eighth,
         }
     }
 
     /// The four predictions (training mode). `left`, `right`: `[N, 3, H, W]`,
     /// ImageNet-normalised, H and W multiples of 64.
     pub fn forward_multiscale(&self, left: Tensor<4>, right: Tensor<4>) -> MultiScale {
-        // Encoder (weights shared by both views).
-        let l = self.encode(left.clone());
-        let r = self.encode(right.clone());
-        // Combined volume and 2-D aggregation encoder.
-        let conv3_1 = self.conv3_1.forward(self.combined_volume(l.conv3, r.conv3));
-        let conv4_1 = self.conv4_1.forward(self.conv4.forward(conv3_1.clone()));
-        let conv5_1 = self.conv5_1.forward(self.conv5.forward(conv4_1.clone()));
-        let conv6_1 = self.conv6_1.forward(self.conv6.forward(conv5_1.clone()));
-        // Decoder.
-        let step = |up: &UpConv, i: &ConvTranspose2d, x: Tensor<4>, skip: Tensor<4>| {
-            kernels::conv_transpose2d(i, Tensor::cat(vec![up.forward(x), skip], 1))
-        };
-        let iconv5 = step(&self.upconv5, &self.iconv5, conv6_1, conv5_1);
-        let iconv4 = step(&self.upconv4, &self.iconv4, iconv5, conv4_1);
-        let iconv3 = step(&self.upconv3, &self.iconv3, iconv4, conv3_1);
-        let pr3 = relu(kernels::conv2d(&self.disp3, iconv3.clone()));
-        let iconv2 = step(&self.upconv2, &self.iconv2, iconv3, l.conv2);
-        let iconv1 = step(&self.upconv1, &self.iconv1, iconv2.clone(), l.conv1);
-        let iconv0 = step(&self.upconv0, &self.iconv0, iconv1.clone(), left.clone());
-        // Residual refinement, coarse to fine.
-        let pr2 = Self::refine(&self.res_submodule_2, pr3.clone(), &left, &right, iconv2);
-        let pr1 = Self::refine(&self.res_submodule_1, pr2.clone(), &left, &right, iconv1);
-        let pr0 = Self::refine(&self.res_submodule_0, pr1.clone(), &left, &right, iconv0);
-        MultiScale {
-            full: pr0,
-            half: pr1,
-            quarter: pr2,
-            eighth: pr3,
-        }
+        let l = self.features(left.clone());
+        let r = self.features(right.clone());
+        let volume = self.cost_volume(l.conv3.clone(), r.conv3);
+        let aggregated = self.aggregation(volume);
+        let decoded = self.decoder(aggregated, &l, &left);
+        self.refinement(decoded, &left, &right)
     }
 
     /// The full-resolution prediction `[N, 1, H, W]` (inference mode).

@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::LazyLock;
 
 use burn_store::{ModuleSnapshot, ModuleStore, PytorchStore, SafetensorsStore};
+use ednet_data::fs::write_file_atomically;
 use regex::Regex;
 
 use crate::model::EdNet;
@@ -45,81 +46,94 @@ pub enum WeightsError {
     },
 }
 
-/// `(Burn pattern, PyTorch replacement)` and `(PyTorch pattern, Burn replacement)` rules.
-type Rules = Vec<(Regex, &'static str)>;
+/// The key map: `(Burn path piece, PyTorch key piece)`, the only place where the two names
+/// differ (PyTorch's `nn.Sequential` indices). A piece is literal text with placeholders
+/// that match one path segment: `{res}` a residual module (`res_submodule_N`), `{up}` an
+/// `upconvN`, `{conv}` a `convN`, `{redir}` a `redirN`. A piece starting with `^` matches at
+/// the start of a key, any other at a segment boundary. Both directions are generated from
+/// this one table.
+const KEY_MAP: &[(&str, &str)] = &[
+    ("^conv1.conv.", "^conv1.0."),
+    ("^{up}.conv.", "^{up}.0."),
+    (".shortcut.conv.", ".shortcut.0."),
+    (".shortcut.bn.", ".shortcut.1."),
+    ("^conv3d.block1.conv.", "^conv3d.0.0."),
+    ("^conv3d.block1.bn.", "^conv3d.0.1."),
+    ("^conv3d.block2.conv.", "^conv3d.2.0."),
+    ("^conv3d.block2.bn.", "^conv3d.2.1."),
+    ("^conv3d.project.", "^conv3d.4."),
+    (".attention.reduce.conv.", ".attention.attention_value.0."),
+    (".attention.reduce.bn.", ".attention.attention_value.1."),
+    (".attention.mix.conv.", ".attention.attention_value.3."),
+    (".attention.mix.bn.", ".attention.attention_value.4."),
+    (".attention.project.", ".attention.attention_value.6."),
+    ("^{res}.hourglass.{conv}.conv.", "^{res}.{conv}.0."),
+    ("^{res}.hourglass.{conv}.bn.", "^{res}.{conv}.1."),
+    ("^{res}.hourglass.{redir}.", "^{res}.{redir}.0."),
+    ("^{res}.hourglass.res.", "^{res}.res."),
+];
 
-fn rules(pairs: &[(&str, &'static str)]) -> Rules {
-    pairs
+/// The placeholders of [`KEY_MAP`] and the segments they match.
+const PLACEHOLDERS: [(&str, &str); 4] = [
+    ("res", r"res_submodule_\d+"),
+    ("up", r"upconv\d+"),
+    ("conv", r"conv\d+"),
+    ("redir", r"redir\d+"),
+];
+
+/// Compiled rules of one direction: a pattern and its replacement.
+type Rules = Vec<(Regex, String)>;
+
+/// The regular expression and the replacement text of a [`KEY_MAP`] piece.
+fn compile_piece(piece: &str) -> (String, String) {
+    let (anchor, mut rest) = match piece.strip_prefix('^') {
+        Some(rest) => ("^", rest),
+        None => ("", piece),
+    };
+    let (mut pattern, mut replacement) = (anchor.to_string(), String::new());
+    while let Some(open) = rest.find('{') {
+        let close = open + rest[open..].find('}').expect("a closed placeholder");
+        let name = &rest[open + 1..close];
+        let segment = PLACEHOLDERS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, s)| *s)
+            .expect("a known placeholder");
+        pattern.push_str(&regex::escape(&rest[..open]));
+        pattern.push_str(&format!("(?P<{name}>{segment})"));
+        replacement.push_str(&rest[..open].replace('$', "$$"));
+        replacement.push_str(&format!("${{{name}}}"));
+        rest = &rest[close + 1..];
+    }
+    pattern.push_str(&regex::escape(rest));
+    replacement.push_str(rest);
+    (pattern, replacement)
+}
+
+/// The rules rewriting the first column of [`KEY_MAP`] into the second (`forward`) or back.
+fn compile_rules(forward: bool) -> Rules {
+    KEY_MAP
         .iter()
-        .map(|(p, r)| (Regex::new(p).expect("valid key rule"), *r))
+        .map(|&(burn, pytorch)| {
+            let (from, to) = if forward {
+                (burn, pytorch)
+            } else {
+                (pytorch, burn)
+            };
+            let (pattern, _) = compile_piece(from);
+            let (_, replacement) = compile_piece(to);
+            (Regex::new(&pattern).expect("a valid key rule"), replacement)
+        })
         .collect()
 }
 
-static BURN_TO_PYTORCH: LazyLock<Rules> = LazyLock::new(|| {
-    rules(&[
-        (r"^conv1\.conv\.", "conv1.0."),
-        (r"^(upconv\d)\.conv\.", "$1.0."),
-        (r"\.shortcut\.conv\.", ".shortcut.0."),
-        (r"\.shortcut\.bn\.", ".shortcut.1."),
-        (r"^conv3d\.block1\.conv\.", "conv3d.0.0."),
-        (r"^conv3d\.block1\.bn\.", "conv3d.0.1."),
-        (r"^conv3d\.block2\.conv\.", "conv3d.2.0."),
-        (r"^conv3d\.block2\.bn\.", "conv3d.2.1."),
-        (r"^conv3d\.project\.", "conv3d.4."),
-        (
-            r"\.attention\.reduce\.conv\.",
-            ".attention.attention_value.0.",
-        ),
-        (
-            r"\.attention\.reduce\.bn\.",
-            ".attention.attention_value.1.",
-        ),
-        (r"\.attention\.mix\.conv\.", ".attention.attention_value.3."),
-        (r"\.attention\.mix\.bn\.", ".attention.attention_value.4."),
-        (r"\.attention\.project\.", ".attention.attention_value.6."),
-        (r"\.hourglass\.(conv\d)\.conv\.", ".$1.0."),
-        (r"\.hourglass\.(conv\d)\.bn\.", ".$1.1."),
-        (r"\.hourglass\.(redir\d)\.", ".$1.0."),
-        (r"\.hourglass\.res\.", ".res."),
-    ])
-});
-
-static PYTORCH_TO_BURN: LazyLock<Rules> = LazyLock::new(|| {
-    rules(&[
-        (r"^conv1\.0\.", "conv1.conv."),
-        (r"^(upconv\d)\.0\.", "$1.conv."),
-        (r"\.shortcut\.0\.", ".shortcut.conv."),
-        (r"\.shortcut\.1\.", ".shortcut.bn."),
-        (r"^conv3d\.0\.0\.", "conv3d.block1.conv."),
-        (r"^conv3d\.0\.1\.", "conv3d.block1.bn."),
-        (r"^conv3d\.2\.0\.", "conv3d.block2.conv."),
-        (r"^conv3d\.2\.1\.", "conv3d.block2.bn."),
-        (r"^conv3d\.4\.", "conv3d.project."),
-        (
-            r"\.attention\.attention_value\.0\.",
-            ".attention.reduce.conv.",
-        ),
-        (
-            r"\.attention\.attention_value\.1\.",
-            ".attention.reduce.bn.",
-        ),
-        (r"\.attention\.attention_value\.3\.", ".attention.mix.conv."),
-        (r"\.attention\.attention_value\.4\.", ".attention.mix.bn."),
-        (r"\.attention\.attention_value\.6\.", ".attention.project."),
-        (
-            r"^(res_submodule_\d)\.(conv\d)\.0\.",
-            "$1.hourglass.$2.conv.",
-        ),
-        (r"^(res_submodule_\d)\.(conv\d)\.1\.", "$1.hourglass.$2.bn."),
-        (r"^(res_submodule_\d)\.(redir\d)\.0\.", "$1.hourglass.$2."),
-        (r"^(res_submodule_\d)\.res\.", "$1.hourglass.res."),
-    ])
-});
+static BURN_TO_PYTORCH: LazyLock<Rules> = LazyLock::new(|| compile_rules(true));
+static PYTORCH_TO_BURN: LazyLock<Rules> = LazyLock::new(|| compile_rules(false));
 
 fn apply_rules(rules: &Rules, key: &str) -> String {
     let mut out = key.to_string();
     for (pattern, replacement) in rules {
-        out = pattern.replace(&out, *replacement).into_owned();
+        out = pattern.replace(&out, replacement.as_str()).into_owned();
     }
     out
 }
@@ -330,22 +344,14 @@ pub fn pytorch_safetensors_bytes(model: &EdNet) -> Result<Vec<u8>, String> {
 }
 
 /// Writes `model` to a `.safetensors` file in the public PyTorch layout, atomically
-/// (temporary file, then rename).
+/// (temporary file, fsync, rename).
 pub fn save_pytorch_safetensors(model: &EdNet, path: &Path) -> Result<(), WeightsError> {
     let write_err = |reason: String| WeightsError::Write {
         path: path.to_path_buf(),
         reason,
     };
     let bytes = pytorch_safetensors_bytes(model).map_err(write_err)?;
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| write_err(e.to_string()))?;
-    }
-    let tmp = path.with_extension(format!("safetensors.tmp{}", std::process::id()));
-    std::fs::write(&tmp, &bytes).map_err(|e| write_err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        write_err(e.to_string())
-    })
+    write_file_atomically(path, &bytes).map_err(|e| write_err(e.to_string()))
 }
 
 /// The file name of the network's weights inside a checkpoint directory of ours.

@@ -3,8 +3,8 @@
 //! op's backward on the default backend.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use ednet_model::blocks::conv::{conv_transpose2d, conv2d};
 use ednet_model::blocks::cost_volume::{SqueezedConcatenation, correlation_volume};
+use ednet_model::blocks::layers::{ConvSpec, ConvTransposeSpec};
 use ednet_model::blocks::warp::warp_right_to_left;
 use ednet_model::model::upsample2;
 
@@ -59,8 +59,17 @@ fn batch_error(shape: [usize; 4], f: impl Fn(Tensor<4>, Tensor<4>) -> Tensor<4>)
 #[test]
 fn every_block_handles_batches_in_its_backward() {
     let device = Device::flex().autodiff();
-    let conv = conv2d(4, 6, 3, 2, true, &device);
-    let deconv = conv_transpose2d([4, 3], 4, 2, 1, 0, true, &device);
+    let conv = ConvSpec::new(4, 6, 3).with_stride(2).init(&device);
+    let deconv = ConvTransposeSpec {
+        in_channels: 4,
+        out_channels: 3,
+        kernel: 4,
+        stride: 2,
+        padding: 1,
+        output_padding: 0,
+        bias: true,
+    }
+    .init(&device);
     let squeezed = SqueezedConcatenation::new(16, &device);
     let cases: Vec<(&str, [usize; 4], Block)> = vec![
         (

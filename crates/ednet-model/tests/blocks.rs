@@ -229,9 +229,15 @@ fn batch_norm_normalises_with_batch_statistics_and_tracks_the_unbiased_variance(
 
 #[test]
 fn the_error_map_switch_zeroes_only_the_photometric_error() {
-    use ednet_model::blocks::residual::ResidualModule;
+    use ednet_model::blocks::residual::{ResidualModule, ResidualSpec};
     let device = Device::flex();
-    let with_error = ResidualModule::new(1, 8, true, true, &device);
+    let with_error = ResidualSpec {
+        scale: 1,
+        feature_channels: 8,
+        attention: true,
+        error_map: true,
+    }
+    .init(&device);
     let mut without_error = with_error.clone();
     without_error.use_error_map = false;
     let mut rng = Lcg(9);

@@ -13,7 +13,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
-use ednet_model::blocks::residual::ResidualModule;
+use ednet_model::blocks::residual::ResidualSpec;
 use ednet_model::weights::{load_pytorch_module, load_pytorch_weights};
 use ednet_model::{EdNet, EdNetConfig};
 
@@ -73,7 +73,13 @@ fn fixtures() -> PathBuf {
 #[test]
 fn the_residual_module_agrees_with_pytorch() {
     let device = Device::flex();
-    let module = ResidualModule::new(1, 32, true, true, &device);
+    let module = ResidualSpec {
+        scale: 1,
+        feature_channels: 32,
+        attention: true,
+        error_map: true,
+    }
+    .init(&device);
     // The same key translation and strict checks as whole checkpoints.
     let module = load_pytorch_module(
         module,

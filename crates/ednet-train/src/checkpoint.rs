@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Bytes;
-use ednet_data::error::write_file_atomically;
+use ednet_data::fs::write_file_atomically;
 use ednet_model::EdNet;
 use ednet_model::weights::{CHECKPOINT_WEIGHTS_FILE, load_weights, save_pytorch_safetensors};
 use serde::{Deserialize, Serialize};

@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
+use ednet_backend::device::BackendKind;
 use ednet_data::dataset::{DatasetSpec, Split};
 use ednet_model::EdNetConfig;
-use ednet_model::backend::BackendKind;
 use serde::{Deserialize, Serialize};
 
 use crate::schedule::Schedule;
@@ -356,6 +356,23 @@ mod tests {
         assert!(
             matches!(&c.dataset, DatasetSpec::Sceneflow { root, .. } if root == Path::new("/base/data"))
         );
+    }
+
+    /// `ednet-eval` accepts a training configuration's sections by the names it lists: they
+    /// must be this configuration's sections besides `[dataset]` and `[model]`.
+    #[test]
+    fn evaluation_knows_every_training_section() {
+        let c = TrainConfig::parse(MINIMAL, Path::new("c.toml"), Path::new("/base"), &[]).unwrap();
+        let table: toml::Table = c.to_toml().parse().unwrap();
+        let mut sections: Vec<&str> = table
+            .keys()
+            .map(String::as_str)
+            .filter(|k| !matches!(*k, "dataset" | "model"))
+            .collect();
+        let mut listed = ednet_eval::config::TRAINING_SECTIONS.to_vec();
+        sections.sort_unstable();
+        listed.sort_unstable();
+        assert_eq!(sections, listed);
     }
 
     #[test]

@@ -3,8 +3,10 @@
 //! - [`config`]: the TOML configuration with the paper's defaults.
 //! - [`loss`]: the multi-scale smooth-L1 loss of the paper.
 //! - [`schedule`]: the AANet multi-step learning-rate schedule and the constant schedule.
+//! - [`optim`]: Adam (fused on burn-flex) and its constructors.
 //! - [`step`]: one optimisation step (forward, loss, backward, Adam), refusing non-finite losses.
-//! - [`run`]: the training loop, validation, metrics and resumption.
+//! - [`run`]: the training loop ([`run::Run`]), validation, metrics and resumption.
+//! - [`run_dir`]: the run directory's layout and its metrics log.
 //! - [`checkpoint`]: atomic checkpoint directories.
 //! - [`progress`], [`plot`]: progress display and the loss / EPE curves.
 
@@ -15,5 +17,6 @@ pub mod optim;
 pub mod plot;
 pub mod progress;
 pub mod run;
+pub mod run_dir;
 pub mod schedule;
 pub mod step;

@@ -1,5 +1,5 @@
 //! `ednet-train --config FILE [--out RUN_DIR] [--resume RUN_DIR] [--init WEIGHTS]
-//! [--set section.key=value]... [--progress auto|bar|plain|quiet]`
+//! [--set section.key=value]... [--backend B] [--threads N] [--progress auto|bar|plain|quiet]`
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -8,8 +8,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use ednet_backend::cli::{BackendArgs, one_of};
+use ednet_backend::cpu::configure_cpu_threads;
 use ednet_eval::metrics::Metrics;
-use ednet_model::cpu::configure_cpu_threads;
 use ednet_train::config::TrainConfig;
 use ednet_train::progress::ProgressMode;
 use ednet_train::run::{Ending, RunOptions, resume_config, train};
@@ -36,11 +37,11 @@ struct Args {
     /// Override a config key, e.g. --set train.epochs=2 (repeatable).
     #[arg(long = "set")]
     overrides: Vec<String>,
-    /// Backend (overrides train.backend): flex, wgpu or cuda (as compiled in).
-    #[arg(long)]
-    backend: Option<String>,
+    /// Backend and CPU threads (override train.backend and train.threads).
+    #[command(flatten)]
+    run_on: BackendArgs,
     /// Progress display: a bar on terminals, plain lines in logs.
-    #[arg(long, value_enum, default_value = "auto")]
+    #[arg(long, value_parser = one_of::<ProgressMode>(&ProgressMode::NAMES), default_value = "auto")]
     progress: ProgressMode,
     /// Same as --progress quiet.
     #[arg(long)]
@@ -74,8 +75,12 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
 }
 
 fn run(mut args: Args) -> Result<ExitCode> {
-    if let Some(backend) = &args.backend {
-        args.overrides.push(format!("train.backend={backend:?}"));
+    if let Some(backend) = args.run_on.backend {
+        args.overrides
+            .push(format!("train.backend={:?}", backend.name()));
+    }
+    if let Some(threads) = args.run_on.threads {
+        args.overrides.push(format!("train.threads={threads}"));
     }
     let (config, run_dir) = match (&args.resume, &args.config) {
         (Some(dir), _) => (resume_config(dir, &args.overrides)?, dir.clone()),

@@ -1,4 +1,5 @@
-//! Adam with the fused update of [`ednet_model::kernels::adam`] on burn-flex.
+//! The optimiser of the paper: Adam with PyTorch's epsilon, with the fused update of
+//! [`ednet_backend::kernels::adam`] on burn-flex.
 //!
 //! Same hyper-parameters, same arithmetic and the same state as Burn's Adam (so checkpointed
 //! optimiser state is interchangeable); with weight decay, or on other backends, each step is
@@ -8,7 +9,19 @@ use burn::optim::{
     Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
 };
 use burn::tensor::{Device, Tensor};
-use ednet_model::kernels::adam::{AdamStep, Unfused, fused_adam};
+use ednet_backend::kernels::adam::{AdamStep, Unfused, fused_adam};
+
+/// Adam with PyTorch's epsilon (1e-8) and no weight decay, as the paper trains (beta1 0.9,
+/// beta2 0.999).
+pub fn adam(beta1: f32, beta2: f32) -> ModuleOptimizer {
+    adam_with_decay(beta1, beta2, 0.0)
+}
+
+/// Adam with PyTorch's epsilon and an L2 `weight_decay` added to the gradients (PyTorch's
+/// `Adam(weight_decay=...)`; 0 = none).
+pub fn adam_with_decay(beta1: f32, beta2: f32, weight_decay: f32) -> ModuleOptimizer {
+    FusedAdam::new(beta1, beta2, 1e-8, weight_decay).init()
+}
 
 /// Adam whose update is one fused pass on burn-flex.
 #[derive(Clone)]

@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 /// How progress is shown.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ProgressMode {
     /// A bar when stderr is a terminal, plain lines otherwise.
@@ -18,6 +18,31 @@ pub enum ProgressMode {
     Plain,
     /// Only the end-of-epoch validation lines.
     Quiet,
+}
+
+impl ProgressMode {
+    /// Every mode, in the order of [`ProgressMode::NAMES`].
+    pub const ALL: [ProgressMode; 4] = [
+        ProgressMode::Auto,
+        ProgressMode::Bar,
+        ProgressMode::Plain,
+        ProgressMode::Quiet,
+    ];
+    /// The modes' names on command lines.
+    pub const NAMES: [&str; 4] = ["auto", "bar", "plain", "quiet"];
+}
+
+impl std::str::FromStr for ProgressMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::NAMES
+            .iter()
+            .position(|n| *n == s)
+            .map(|i| Self::ALL[i])
+            .ok_or_else(|| {
+                format!("unknown progress mode {s:?}: expected auto, bar, plain or quiet")
+            })
+    }
 }
 
 /// One training step's numbers.

@@ -1,16 +1,10 @@
 //! The training loop: epochs of steps, validation with the evaluation metrics, JSONL
 //! metrics, the loss / EPE plot, checkpoints, and exact resumption.
 //!
-//! Run directory layout:
-//! - `config.toml`: the resolved configuration (absolute dataset paths);
-//! - `metrics.jsonl`: `{"step", "epoch", "loss", "lr"}` per step and
-//!   `{"epoch", "epe", "bad1", "bad3", "d1_all", "pixels"}` per validation;
-//! - `curves.svg`: training loss and validation EPE, redrawn after every epoch;
-//! - `checkpoints/latest`, `checkpoints/best`, `checkpoints/epoch-NNNN`: see
-//!   [`crate::checkpoint`].
+//! A [`Run`] is opened (a new run, or a resumed one at its latest checkpoint), then runs
+//! epoch after epoch; each epoch is its steps, then its end (validation, `best`, `latest`,
+//! the epoch checkpoint, the plot). The run directory's layout is [`crate::run_dir`].
 
-use std::fs::OpenOptions;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -19,84 +13,22 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
-use ednet_data::error::write_file_atomically;
+use ednet_backend::device::training_devices;
+use ednet_data::fs::write_file_atomically;
 use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::sample::StereoSample;
 use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
 use ednet_eval::metrics::Metrics;
 use ednet_model::EdNet;
-use ednet_model::backend::training_devices;
 use ednet_model::weights::load_weights;
 
 use crate::checkpoint::{self, BestRecord, CheckpointContents, TrainingState};
-use crate::config::TrainConfig;
-use crate::plot::{curves_from_metrics, curves_svg};
+use crate::config::{BestMetric, TrainConfig};
+use crate::optim::adam_with_decay;
 use crate::progress::{Progress, ProgressMode, StepReport};
-use crate::step::{StepError, adam_with_decay, train_step_parallel};
-
-/// The name of the checkpoint that `--resume` continues from.
-pub const LATEST: &str = "latest";
-/// The name of the checkpoint with the best validation metric.
-pub const BEST: &str = "best";
-
-/// Appends JSON lines to `metrics.jsonl`, counting them.
-struct MetricsLog {
-    path: PathBuf,
-    file: std::fs::File,
-    lines: usize,
-}
-
-impl MetricsLog {
-    /// Opens the log of a new run; refuses to append to the log of another run.
-    fn create(path: &Path) -> Result<Self> {
-        if std::fs::metadata(path).is_ok_and(|m| m.len() > 0) {
-            bail!(
-                "{} already holds a run's metrics: continue it with --resume {}, or choose \
-                 another --out",
-                path.display(),
-                path.parent().unwrap_or(Path::new(".")).display()
-            );
-        }
-        Self::open(path, 0)
-    }
-
-    /// Opens the log of a resumed run, keeping only its first `lines` lines (those written
-    /// up to the checkpoint it resumes from).
-    fn truncated(path: &Path, lines: usize) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
-        let kept: String = text.lines().take(lines).map(|l| format!("{l}\n")).collect();
-        if kept.lines().count() < lines {
-            bail!(
-                "{}: has {} lines, the checkpoint expects at least {lines}",
-                path.display(),
-                kept.lines().count()
-            );
-        }
-        write_file_atomically(path, kept.as_bytes())?;
-        Self::open(path, lines)
-    }
-
-    fn open(path: &Path, lines: usize) -> Result<Self> {
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("{}", path.display()))?;
-        Ok(MetricsLog {
-            path: path.to_path_buf(),
-            file,
-            lines,
-        })
-    }
-
-    fn write(&mut self, value: serde_json::Value) -> Result<()> {
-        writeln!(self.file, "{value}")
-            .and_then(|()| self.file.flush())
-            .with_context(|| format!("writing {}", self.path.display()))?;
-        self.lines += 1;
-        Ok(())
-    }
-}
+pub use crate::run_dir::{BEST, LATEST};
+use crate::run_dir::{MetricsLog, RunDir};
+use crate::step::{StepError, train_step_parallel};
 
 /// Pooled metrics of `model` (in eval mode) on `samples`, full images padded to 64: the
 /// evaluation of `ednet-eval`.
@@ -181,7 +113,7 @@ impl Default for RunOptions {
 /// The configuration of the run in `run_dir` (its `config.toml`) with `overrides` applied,
 /// for `--resume`.
 pub fn resume_config(run_dir: &Path, overrides: &[String]) -> Result<TrainConfig> {
-    let path = run_dir.join("config.toml");
+    let path = RunDir::new(run_dir).config();
     if !path.is_file() {
         bail!(
             "{}: not a run directory (no config.toml)",
@@ -191,272 +123,332 @@ pub fn resume_config(run_dir: &Path, overrides: &[String]) -> Result<TrainConfig
     Ok(TrainConfig::load(&path, overrides)?)
 }
 
-/// Everything a run writes to.
-struct RunFiles {
-    run_dir: PathBuf,
-    checkpoints: PathBuf,
-    config_toml: String,
-    log: MetricsLog,
+/// The value of the best-checkpoint metric in `m`, if it has one.
+fn best_value(metric: BestMetric, m: &Metrics) -> Option<f64> {
+    match metric {
+        BestMetric::Epe => m.epe,
+        BestMetric::D1All => m.d1_all,
+    }
 }
 
-impl RunFiles {
+/// Trains according to `config`, writing into `run_dir` (see [`crate::run_dir`]). With
+/// `options.resume`, continues the run there from `checkpoints/latest` exactly where it
+/// stopped: same weights, optimiser moments, schedule position and batch order.
+pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Result<RunSummary> {
+    Run::open(config, run_dir, options)?.run_to_end()
+}
+
+/// A training run in progress.
+pub struct Run {
+    config: TrainConfig,
+    dir: RunDir,
+    /// The resolved configuration as recorded in `config.toml` and in every checkpoint.
+    config_toml: String,
+    devices: Vec<Device>,
+    /// The network; out of its place only during a step.
+    model: Option<EdNet>,
+    optimizer: ModuleOptimizer,
+    state: TrainingState,
+    log: MetricsLog,
+    loader: BatchLoader,
+    val_samples: Vec<StereoSample>,
+    stop: Arc<AtomicBool>,
+    progress: Progress,
+    initial: Option<Metrics>,
+    last: Option<Metrics>,
+}
+
+impl Run {
+    /// Opens the run in `run_dir`: a new one (refusing a directory that holds another run),
+    /// or with `options.resume` the run there at its latest checkpoint. Records the
+    /// configuration, indexes the data and, for a new run with `validation.at_start`,
+    /// validates the untrained network.
+    pub fn open(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Result<Self> {
+        let t = &config.train;
+        let dir = RunDir::new(run_dir);
+        let devices = training_devices(t.backend, t.devices)?;
+        let mut model = EdNet::new_seeded(&config.model, &devices[0], t.seed);
+        let o = &config.optimizer;
+        let mut optimizer = adam_with_decay(o.beta1, o.beta2, o.weight_decay);
+
+        std::fs::create_dir_all(run_dir).with_context(|| format!("{}", run_dir.display()))?;
+        let checkpoints = dir.checkpoints();
+        let (state, log) = if options.resume {
+            if options.init.is_some() {
+                bail!("--init and --resume exclude each other: a resumed run has its own weights");
+            }
+            let latest = checkpoint::find(&checkpoints, LATEST).with_context(|| {
+                format!(
+                    "{}: no complete checkpoint to resume from",
+                    checkpoints.display()
+                )
+            })?;
+            let state = checkpoint::read_state(&latest)?;
+            if state.seed != t.seed {
+                bail!(
+                    "{}: the checkpoint was trained with train.seed = {}, the config says {}",
+                    latest.display(),
+                    state.seed,
+                    t.seed
+                );
+            }
+            model = checkpoint::read_model(&latest, model)?;
+            optimizer = checkpoint::read_optimizer(&latest, optimizer)?;
+            let log = MetricsLog::truncated(&dir.metrics(), state.metrics_lines)?;
+            (state, log)
+        } else {
+            if checkpoint::find(&checkpoints, LATEST).is_some() {
+                bail!(
+                    "{} already holds checkpoints: continue with --resume {}, or choose another --out",
+                    run_dir.display(),
+                    run_dir.display()
+                );
+            }
+            if let Some(init) = &options.init {
+                model = load_weights(model, init)
+                    .with_context(|| format!("--init {}", init.display()))?
+                    .with_stable_param_ids();
+            }
+            (
+                TrainingState::start(t.seed),
+                MetricsLog::create(&dir.metrics())?,
+            )
+        };
+
+        // Record the configuration with absolute dataset paths, so that `--resume` finds the
+        // data from any working directory.
+        let mut recorded = config.clone();
+        let cwd = std::env::current_dir().context("the working directory")?;
+        recorded.dataset = recorded.dataset.resolved_against(&cwd);
+        let config_toml = recorded.to_toml();
+        write_file_atomically(&dir.config(), config_toml.as_bytes())?;
+
+        let train_samples = config.dataset.index(t.split)?;
+        let mut val_samples = config.dataset.index(config.validation.split)?;
+        if config.validation.max_images > 0 {
+            val_samples.truncate(config.validation.max_images);
+        }
+        let loader = BatchLoader::new(
+            train_samples,
+            LoaderConfig {
+                batch_size: t.batch_size,
+                crop: Some((t.crop[0], t.crop[1])),
+                shuffle: true,
+                drop_last: true,
+                workers: t.workers,
+                prefetch: 4,
+                seed: t.seed,
+            },
+        )?;
+        let per_epoch = loader.batches_per_epoch();
+        if per_epoch == 0 {
+            bail!(
+                "the training split has fewer pairs than train.batch_size = {}",
+                t.batch_size
+            );
+        }
+        let progress = Progress::new(
+            options.progress,
+            t.epochs,
+            per_epoch * t.epochs,
+            state.step,
+            t.batch_size,
+        );
+        let mut run = Run {
+            config: config.clone(),
+            dir,
+            config_toml,
+            devices,
+            model: Some(model),
+            optimizer,
+            state,
+            log,
+            loader,
+            val_samples,
+            stop: options.stop.clone(),
+            progress,
+            initial: None,
+            last: None,
+        };
+        if config.validation.at_start && !options.resume {
+            let m = run.validate()?;
+            run.log.write(validation_record(0, &m))?;
+            run.initial = Some(m);
+            run.last = Some(m);
+        }
+        Ok(run)
+    }
+
+    fn model(&self) -> &EdNet {
+        self.model
+            .as_ref()
+            .expect("the model is back after every step")
+    }
+
+    /// Pooled validation metrics of the network as it is now.
+    pub fn validate(&self) -> Result<Metrics> {
+        validate(
+            self.model(),
+            &self.val_samples,
+            self.config.model.max_disp as f32,
+            &self.devices[0],
+        )
+    }
+
+    /// Runs the remaining epochs; stops early at `train.max_steps` or when the stop flag is
+    /// raised, with a checkpoint either way.
+    pub fn run_to_end(mut self) -> Result<RunSummary> {
+        let (start_epoch, start_batch) = self.state.next_position();
+        let mut ending = Ending::Finished;
+        for epoch in start_epoch..=self.config.train.epochs {
+            let first = if epoch == start_epoch { start_batch } else { 0 };
+            if let Some(stopped) = self.train_epoch(epoch, first)? {
+                ending = stopped;
+                break;
+            }
+            self.end_epoch(epoch)?;
+        }
+        self.finish(ending)
+    }
+
+    /// The steps of `epoch` from batch `first` on. `Some` when the run must stop before the
+    /// epoch is over.
+    pub fn train_epoch(&mut self, epoch: usize, first: usize) -> Result<Option<Ending>> {
+        let t = &self.config.train;
+        let (max_steps, every) = (t.max_steps, self.config.checkpoint.every_steps);
+        let per_epoch = self.loader.batches_per_epoch();
+        let lr = self.config.schedule.lr(epoch - 1);
+        for batch in self.loader.epoch(epoch as u64, first) {
+            if self.stop.load(Ordering::SeqCst) {
+                return Ok(Some(Ending::Interrupted));
+            }
+            if max_steps > 0 && self.state.step >= max_steps {
+                return Ok(Some(Ending::StepLimit));
+            }
+            let batch = batch?;
+            let model = self
+                .model
+                .take()
+                .expect("the model is in place between steps");
+            let (next, loss) = train_step_parallel(
+                model,
+                &mut self.optimizer,
+                &batch,
+                self.config.train.loss_weights,
+                self.config.model.max_disp as f32,
+                lr,
+                &self.devices,
+            );
+            self.model = Some(next);
+            let loss = match loss {
+                Ok(loss) => loss,
+                Err(e @ StepError::NonFiniteLoss { .. }) => {
+                    // The parameters were left as they were after the last good step.
+                    self.save_latest()?;
+                    self.progress.finish();
+                    bail!(
+                        "step {} (epoch {epoch}): {e}; checkpoints/latest holds the state after \
+                         step {}",
+                        self.state.step + 1,
+                        self.state.step
+                    );
+                }
+                Err(e) => return Err(e).context(format!("step {}", self.state.step + 1)),
+            };
+            let state = &mut self.state;
+            state.step += 1;
+            state.epoch = epoch;
+            state.batches_done = batch.index + 1;
+            state.epoch_complete = false;
+            state.lr = lr;
+            let step = state.step;
+            self.log.write(serde_json::json!({
+                "step": step, "epoch": epoch, "loss": loss, "lr": lr,
+            }))?;
+            self.progress.step(&StepReport {
+                epoch,
+                step,
+                loss,
+                lr,
+            });
+            if every > 0 && step.is_multiple_of(every) && self.state.batches_done < per_epoch {
+                self.save_latest()?;
+            }
+        }
+        Ok(None)
+    }
+
+    /// The end of `epoch`: validation when due, `latest`, `best` when it improved, the epoch
+    /// checkpoint, the plot.
+    pub fn end_epoch(&mut self, epoch: usize) -> Result<()> {
+        self.state.epoch = epoch;
+        self.state.batches_done = self.loader.batches_per_epoch();
+        self.state.epoch_complete = true;
+        let every = self.config.validation.every_epochs;
+        let mut improved = false;
+        if every > 0 && (epoch.is_multiple_of(every) || epoch == self.config.train.epochs) {
+            let m = self.validate()?;
+            self.log.write(validation_record(epoch, &m))?;
+            self.progress.println(&format!(
+                "epoch {epoch}: validation EPE {:.3}, D1-all {:.2} %",
+                m.epe.unwrap_or(f64::NAN),
+                m.d1_all.unwrap_or(f64::NAN)
+            ));
+            let metric = self.config.checkpoint.best_metric;
+            if let Some(value) = best_value(metric, &m)
+                && self.state.best.as_ref().is_none_or(|b| value < b.value)
+            {
+                self.state.best = Some(BestRecord {
+                    metric: metric.key().into(),
+                    value,
+                    epoch,
+                });
+                improved = true;
+            }
+            self.last = Some(m);
+        }
+        self.save_latest()?;
+        let checkpoints = self.dir.checkpoints();
+        if improved {
+            checkpoint::copy(&checkpoints, LATEST, BEST)?;
+        }
+        let keep = self.config.checkpoint.keep_last;
+        if keep > 0 {
+            checkpoint::copy(&checkpoints, LATEST, &checkpoint::epoch_name(epoch))?;
+            checkpoint::prune_epochs(&checkpoints, keep)?;
+        }
+        self.dir.redraw_curves()
+    }
+
     /// Saves `latest` with the log position.
-    fn save_latest(
-        &self,
-        model: &EdNet,
-        optimizer: &ModuleOptimizer,
-        state: &mut TrainingState,
-    ) -> Result<()> {
-        state.metrics_lines = self.log.lines;
+    fn save_latest(&mut self) -> Result<()> {
+        self.state.metrics_lines = self.log.lines();
         checkpoint::write(
-            &self.checkpoints,
+            &self.dir.checkpoints(),
             LATEST,
             &CheckpointContents {
-                model,
-                optimizer: Some(optimizer),
-                state,
+                model: self.model(),
+                optimizer: Some(&self.optimizer),
+                state: &self.state,
                 config_toml: &self.config_toml,
             },
         )?;
         Ok(())
     }
 
-    fn redraw_plot(&self) -> Result<()> {
-        let text = std::fs::read_to_string(&self.log.path).context("reading metrics.jsonl")?;
-        let (losses, epes) = curves_from_metrics(&text);
-        write_file_atomically(
-            &self.run_dir.join("curves.svg"),
-            curves_svg(&losses, &epes).as_bytes(),
-        )?;
-        Ok(())
+    /// Ends the run: a checkpoint when it stopped early, and its summary.
+    pub fn finish(mut self, ending: Ending) -> Result<RunSummary> {
+        if ending != Ending::Finished {
+            self.save_latest()?;
+        }
+        self.progress.finish();
+        Ok(RunSummary {
+            initial: self.initial,
+            last: self.last,
+            steps: self.state.step,
+            best: self.state.best,
+            ending,
+            run_dir: self.dir.root().to_path_buf(),
+        })
     }
-}
-
-/// The value of the best-checkpoint metric in `m`, if it has one.
-fn best_value(config: &TrainConfig, m: &Metrics) -> Option<f64> {
-    match config.checkpoint.best_metric {
-        crate::config::BestMetric::Epe => m.epe,
-        crate::config::BestMetric::D1All => m.d1_all,
-    }
-}
-
-/// Trains according to `config`, writing into `run_dir` (see the module docs). With
-/// `options.resume`, continues the run there from `checkpoints/latest` exactly where it
-/// stopped: same weights, optimiser moments, schedule position and batch order.
-pub fn train(config: &TrainConfig, run_dir: &Path, options: &RunOptions) -> Result<RunSummary> {
-    let t = &config.train;
-    let checkpoints = run_dir.join("checkpoints");
-    let devices = training_devices(t.backend, t.devices)?;
-    let device = devices[0].clone();
-    let max_disp = config.model.max_disp as f32;
-    let mut model = EdNet::new_seeded(&config.model, &device, t.seed);
-    let o = &config.optimizer;
-    let mut optimizer = adam_with_decay(o.beta1, o.beta2, o.weight_decay);
-
-    std::fs::create_dir_all(run_dir).with_context(|| format!("{}", run_dir.display()))?;
-    let metrics_path = run_dir.join("metrics.jsonl");
-    let (mut state, log) = if options.resume {
-        if options.init.is_some() {
-            bail!("--init and --resume exclude each other: a resumed run has its own weights");
-        }
-        let dir = checkpoint::find(&checkpoints, LATEST).with_context(|| {
-            format!(
-                "{}: no complete checkpoint to resume from",
-                checkpoints.display()
-            )
-        })?;
-        let state = checkpoint::read_state(&dir)?;
-        if state.seed != t.seed {
-            bail!(
-                "{}: the checkpoint was trained with train.seed = {}, the config says {}",
-                dir.display(),
-                state.seed,
-                t.seed
-            );
-        }
-        model = checkpoint::read_model(&dir, model)?;
-        optimizer = checkpoint::read_optimizer(&dir, optimizer)?;
-        let log = MetricsLog::truncated(&metrics_path, state.metrics_lines)?;
-        (state, log)
-    } else {
-        if checkpoint::find(&checkpoints, LATEST).is_some() {
-            bail!(
-                "{} already holds checkpoints: continue with --resume {}, or choose another --out",
-                run_dir.display(),
-                run_dir.display()
-            );
-        }
-        if let Some(init) = &options.init {
-            model = load_weights(model, init)
-                .with_context(|| format!("--init {}", init.display()))?
-                .with_stable_param_ids();
-        }
-        (
-            TrainingState::start(t.seed),
-            MetricsLog::create(&metrics_path)?,
-        )
-    };
-
-    // Record the configuration with absolute dataset paths, so that `--resume` finds the
-    // data from any working directory.
-    let mut recorded = config.clone();
-    let cwd = std::env::current_dir().context("the working directory")?;
-    recorded.dataset = recorded.dataset.resolved_against(&cwd);
-    let config_toml = recorded.to_toml();
-    write_file_atomically(&run_dir.join("config.toml"), config_toml.as_bytes())?;
-    let mut files = RunFiles {
-        run_dir: run_dir.to_path_buf(),
-        checkpoints,
-        config_toml,
-        log,
-    };
-
-    let train_samples = config.dataset.index(t.split)?;
-    let mut val_samples = config.dataset.index(config.validation.split)?;
-    if config.validation.max_images > 0 {
-        val_samples.truncate(config.validation.max_images);
-    }
-    let loader = BatchLoader::new(
-        train_samples,
-        LoaderConfig {
-            batch_size: t.batch_size,
-            crop: Some((t.crop[0], t.crop[1])),
-            shuffle: true,
-            drop_last: true,
-            workers: t.workers,
-            prefetch: 4,
-            seed: t.seed,
-        },
-    )?;
-    let per_epoch = loader.batches_per_epoch();
-    if per_epoch == 0 {
-        bail!(
-            "the training split has fewer pairs than train.batch_size = {}",
-            t.batch_size
-        );
-    }
-
-    let initial = if config.validation.at_start && !options.resume {
-        let m = validate(&model, &val_samples, max_disp, &device)?;
-        files.log.write(validation_record(0, &m))?;
-        Some(m)
-    } else {
-        None
-    };
-    let progress = Progress::new(
-        options.progress,
-        t.epochs,
-        per_epoch * t.epochs,
-        state.step,
-        t.batch_size,
-    );
-    let mut last = initial;
-    let mut ending = Ending::Finished;
-    let (start_epoch, start_batch) = state.next_position();
-    'epochs: for epoch in start_epoch..=t.epochs {
-        let lr = config.schedule.lr(epoch - 1);
-        let first = if epoch == start_epoch { start_batch } else { 0 };
-        for batch in loader.epoch(epoch as u64, first) {
-            if options.stop.load(Ordering::SeqCst) {
-                ending = Ending::Interrupted;
-                break 'epochs;
-            }
-            if t.max_steps > 0 && state.step >= t.max_steps {
-                ending = Ending::StepLimit;
-                break 'epochs;
-            }
-            let batch = batch?;
-            let (next, loss) = train_step_parallel(
-                model,
-                &mut optimizer,
-                &batch,
-                t.loss_weights,
-                max_disp,
-                lr,
-                &devices,
-            );
-            model = next;
-            let loss = match loss {
-                Ok(loss) => loss,
-                Err(e @ StepError::NonFiniteLoss { .. }) => {
-                    // The parameters were left as they were after the last good step.
-                    files.save_latest(&model, &optimizer, &mut state)?;
-                    progress.finish();
-                    bail!(
-                        "step {} (epoch {epoch}): {e}; checkpoints/latest holds the state after \
-                         step {}",
-                        state.step + 1,
-                        state.step
-                    );
-                }
-                Err(e) => return Err(e).context(format!("step {}", state.step + 1)),
-            };
-            state.step += 1;
-            state.epoch = epoch;
-            state.batches_done = batch.index + 1;
-            state.epoch_complete = false;
-            state.lr = lr;
-            files.log.write(serde_json::json!({
-                "step": state.step, "epoch": epoch, "loss": loss, "lr": lr,
-            }))?;
-            progress.step(&StepReport {
-                epoch,
-                step: state.step,
-                loss,
-                lr,
-            });
-            let every = config.checkpoint.every_steps;
-            if every > 0 && state.step.is_multiple_of(every) && state.batches_done < per_epoch {
-                files.save_latest(&model, &optimizer, &mut state)?;
-            }
-        }
-
-        // End of the epoch: validation, `best`, `latest`, the epoch checkpoint, the plot.
-        state.epoch = epoch;
-        state.batches_done = per_epoch;
-        state.epoch_complete = true;
-        let every = config.validation.every_epochs;
-        let mut improved = false;
-        if every > 0 && (epoch.is_multiple_of(every) || epoch == t.epochs) {
-            let m = validate(&model, &val_samples, max_disp, &device)?;
-            files.log.write(validation_record(epoch, &m))?;
-            progress.println(&format!(
-                "epoch {epoch}: validation EPE {:.3}, D1-all {:.2} %",
-                m.epe.unwrap_or(f64::NAN),
-                m.d1_all.unwrap_or(f64::NAN)
-            ));
-            if let Some(value) = best_value(config, &m)
-                && state.best.as_ref().is_none_or(|b| value < b.value)
-            {
-                state.best = Some(BestRecord {
-                    metric: config.checkpoint.best_metric.key().into(),
-                    value,
-                    epoch,
-                });
-                improved = true;
-            }
-            last = Some(m);
-        }
-        files.save_latest(&model, &optimizer, &mut state)?;
-        if improved {
-            checkpoint::copy(&files.checkpoints, LATEST, BEST)?;
-        }
-        if config.checkpoint.keep_last > 0 {
-            checkpoint::copy(&files.checkpoints, LATEST, &checkpoint::epoch_name(epoch))?;
-            checkpoint::prune_epochs(&files.checkpoints, config.checkpoint.keep_last)?;
-        }
-        files.redraw_plot()?;
-    }
-    if ending != Ending::Finished {
-        files.save_latest(&model, &optimizer, &mut state)?;
-    }
-    progress.finish();
-    Ok(RunSummary {
-        initial,
-        last,
-        steps: state.step,
-        best: state.best,
-        ending,
-        run_dir: run_dir.to_path_buf(),
-    })
 }

@@ -8,7 +8,6 @@ use ednet_data::transforms::is_valid_disparity;
 use ednet_model::EdNet;
 
 use crate::loss::{MaskedTarget, ScaleWeights, multiscale_loss};
-use crate::optim::FusedAdam;
 
 /// Why a step could not be taken.
 #[derive(Debug, thiserror::Error)]
@@ -35,18 +34,6 @@ pub enum StepError {
     },
 }
 
-/// Adam with PyTorch's epsilon (1e-8) and no weight decay, as the paper trains (beta1 0.9,
-/// beta2 0.999).
-pub fn adam(beta1: f32, beta2: f32) -> ModuleOptimizer {
-    adam_with_decay(beta1, beta2, 0.0)
-}
-
-/// Adam with PyTorch's epsilon and an L2 `weight_decay` added to the gradients (PyTorch's
-/// `Adam(weight_decay=...)`; 0 = none).
-pub fn adam_with_decay(beta1: f32, beta2: f32, weight_decay: f32) -> ModuleOptimizer {
-    FusedAdam::new(beta1, beta2, 1e-8, weight_decay).init()
-}
-
 /// The left and right views of a batch as `[N, 3, H, W]` tensors.
 pub fn batch_views(batch: &Batch, device: &Device) -> (Tensor<4>, Tensor<4>) {
     let shape = [batch.len(), 3, batch.height, batch.width];
@@ -56,27 +43,18 @@ pub fn batch_views(batch: &Batch, device: &Device) -> (Tensor<4>, Tensor<4>) {
     )
 }
 
-/// Takes one step on `batch` at learning rate `lr`. Returns the model (unchanged when the
-/// step fails) and the loss.
-pub fn train_step(
-    model: EdNet,
-    optimizer: &mut ModuleOptimizer,
+/// The training loss of `batch` on `model` (multi-scale forward, masked smooth-L1), scaled
+/// by `share`, and its gradients; no backward when the loss is not finite. `None` when the
+/// batch has no ground truth. The one loss-and-backward path of every step.
+fn loss_and_gradients(
+    model: &EdNet,
     batch: &Batch,
     weights: ScaleWeights,
     max_disp: f32,
-    lr: f64,
+    share: f64,
     device: &Device,
-) -> (EdNet, Result<f64, StepError>) {
-    let names = || batch.names.join(", ");
-    let Some(gt) = &batch.disparity else {
-        return (
-            model,
-            Err(StepError::NoGroundTruth {
-                index: batch.index,
-                names: names(),
-            }),
-        );
-    };
+) -> Option<(f64, Option<GradientsParams>)> {
+    let gt = batch.disparity.as_ref()?;
     let target = MaskedTarget::new(
         gt,
         [batch.len(), batch.height, batch.width],
@@ -90,20 +68,48 @@ pub fn train_step(
         &target,
         weights,
     );
+    let loss = if share == 1.0 { loss } else { loss * share };
     let value = f64::from(loss.clone().into_scalar::<f32>());
-    if !value.is_finite() {
-        return (
-            model,
-            Err(StepError::NonFiniteLoss {
-                loss: value,
-                index: batch.index,
-                names: names(),
-            }),
-        );
+    let grads = value
+        .is_finite()
+        .then(|| GradientsParams::from_grads(loss.backward(), model));
+    Some((value, grads))
+}
+
+/// Takes one step on `batch` at learning rate `lr`. Returns the model (unchanged when the
+/// step fails) and the loss.
+pub fn train_step(
+    model: EdNet,
+    optimizer: &mut ModuleOptimizer,
+    batch: &Batch,
+    weights: ScaleWeights,
+    max_disp: f32,
+    lr: f64,
+    device: &Device,
+) -> (EdNet, Result<f64, StepError>) {
+    match loss_and_gradients(&model, batch, weights, max_disp, 1.0, device) {
+        Some((value, Some(grads))) => (optimizer.step(lr, model, grads), Ok(value)),
+        outcome => {
+            let error = step_error(batch, outcome.map(|(value, _)| value));
+            (model, Err(error))
+        }
     }
-    let grads = GradientsParams::from_grads(loss.backward(), &model);
-    let model = optimizer.step(lr, model, grads);
-    (model, Ok(value))
+}
+
+/// The error of a step whose batch had no ground truth (`loss` `None`) or a non-finite loss.
+fn step_error(batch: &Batch, loss: Option<f64>) -> StepError {
+    let names = batch.names.join(", ");
+    match loss {
+        None => StepError::NoGroundTruth {
+            index: batch.index,
+            names,
+        },
+        Some(loss) => StepError::NonFiniteLoss {
+            loss,
+            index: batch.index,
+            names,
+        },
+    }
 }
 
 /// The samples `range` of `batch` as a batch of their own.
@@ -144,7 +150,8 @@ pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
 /// its share of the batch's valid pixels, so the summed loss, and the gradients that
 /// [`MultiGradientsParams`] sums, are those of the whole batch; batch-norm statistics are per
 /// part, as with unsynchronised batch norm in PyTorch. `None` when the batch has no ground
-/// truth.
+/// truth. When a part's loss is not finite the summed loss is not either, and no part
+/// runs its backward.
 pub fn data_parallel_gradients(
     model: &EdNet,
     batch: &Batch,
@@ -168,24 +175,16 @@ pub fn data_parallel_gradients(
         } else {
             valid(range) as f64 / total as f64
         };
-        let part = sub_batch(batch, range.clone());
         let replica = model.clone().fork(device);
-        let part_gt = part.disparity.as_ref().expect("checked above");
-        let target = MaskedTarget::new(
-            part_gt,
-            [part.len(), part.height, part.width],
-            max_disp,
-            device,
-        );
-        let (left, right) = batch_views(&part, device);
-        let out = replica.forward_multiscale(left, right);
-        let loss = multiscale_loss(
-            [out.full, out.half, out.quarter, out.eighth],
-            &target,
+        let (value, grads) = loss_and_gradients(
+            &replica,
+            &sub_batch(batch, range.clone()),
             weights,
-        ) * share;
-        let value = f64::from(loss.clone().into_scalar::<f32>());
-        let grads = GradientsParams::from_grads(loss.backward(), &replica);
+            max_disp,
+            share,
+            device,
+        )
+        .expect("every part has ground truth");
         (value, grads, device.clone())
     };
     // Distinct devices run concurrently, one thread each; parts that share a device (the
@@ -194,7 +193,7 @@ pub fn data_parallel_gradients(
         .iter()
         .enumerate()
         .all(|(i, d)| devices[..i].iter().all(|e| e != d));
-    let parts: Vec<(f64, GradientsParams, Device)> = if distinct {
+    let parts: Vec<(f64, Option<GradientsParams>, Device)> = if distinct {
         std::thread::scope(|scope| {
             let handles: Vec<_> = ranges
                 .iter()
@@ -213,11 +212,12 @@ pub fn data_parallel_gradients(
             .map(|(range, device)| run_part(range, device))
             .collect()
     };
-    let value = parts.iter().map(|p| p.0).sum();
-    let grads = MultiGradientsParams {
-        grads: parts.into_iter().map(|(_, g, d)| (g, d)).collect(),
-    };
-    Some((value, grads))
+    let value: f64 = parts.iter().map(|p| p.0).sum();
+    let grads = parts
+        .into_iter()
+        .filter_map(|(_, g, d)| g.map(|g| (g, d)))
+        .collect();
+    Some((value, MultiGradientsParams { grads }))
 }
 
 /// One data-parallel step ([`data_parallel_gradients`], then one Adam update). With one
@@ -235,27 +235,13 @@ pub fn train_step_parallel(
     if devices.len() <= 1 || batch.len() <= 1 {
         return train_step(model, optimizer, batch, weights, max_disp, lr, &devices[0]);
     }
-    let names = || batch.names.join(", ");
-    let Some((value, grads)) = data_parallel_gradients(&model, batch, weights, max_disp, devices)
-    else {
-        return (
-            model,
-            Err(StepError::NoGroundTruth {
-                index: batch.index,
-                names: names(),
-            }),
-        );
-    };
-    if !value.is_finite() {
-        return (
-            model,
-            Err(StepError::NonFiniteLoss {
-                loss: value,
-                index: batch.index,
-                names: names(),
-            }),
-        );
+    match data_parallel_gradients(&model, batch, weights, max_disp, devices) {
+        Some((value, grads)) if value.is_finite() => {
+            (optimizer.step_multi(lr, model, grads), Ok(value))
+        }
+        outcome => {
+            let error = step_error(batch, outcome.map(|(value, _)| value));
+            (model, Err(error))
+        }
     }
-    let model = optimizer.step_multi(lr, model, grads);
-    (model, Ok(value))
 }

@@ -3,7 +3,8 @@
 use burn::tensor::Device;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
-use ednet_train::step::{StepError, adam, train_step};
+use ednet_train::optim::adam;
+use ednet_train::step::{StepError, train_step};
 
 mod common;
 

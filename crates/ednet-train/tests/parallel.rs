@@ -8,9 +8,8 @@ use ednet_data::loader::Batch;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::loss::{MaskedTarget, multiscale_loss};
-use ednet_train::step::{
-    adam, batch_views, data_parallel_gradients, split_ranges, train_step_parallel,
-};
+use ednet_train::optim::adam;
+use ednet_train::step::{batch_views, data_parallel_gradients, split_ranges, train_step_parallel};
 
 /// Network initialisation seeds the backend's global generator: build one network at a
 /// time.

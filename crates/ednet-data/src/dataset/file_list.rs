@@ -8,7 +8,8 @@
 use std::path::Path;
 
 use crate::disparity::DisparityFormat;
-use crate::error::{DataError, Result, read_file};
+use crate::error::{DataError, Result};
+use crate::fs::read_file;
 use crate::sample::{GroundTruthDensity, StereoSample};
 
 /// Indexes the samples a file list names, relative to `root`.

@@ -14,7 +14,8 @@ use std::path::{Component, Path, PathBuf};
 use serde::Deserialize;
 
 use super::walk::{find_dirs_named, relative_slash, sorted_files_with_ext};
-use crate::error::{DataError, Result, read_file};
+use crate::error::{DataError, Result};
+use crate::fs::read_file;
 use crate::sample::{GroundTruthDensity, StereoSample};
 
 /// The rendering pass of the images.

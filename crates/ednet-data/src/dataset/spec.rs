@@ -25,6 +25,11 @@ pub enum Split {
     Test,
 }
 
+impl Split {
+    /// The splits' names in configs and on command lines.
+    pub const NAMES: [&'static str; 4] = ["train", "train_all", "val", "test"];
+}
+
 impl std::str::FromStr for Split {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
@@ -221,5 +226,19 @@ impl DatasetSpec {
                 index_file_list(root, list)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod split_name_tests {
+    use super::*;
+
+    #[test]
+    fn every_split_name_parses_to_a_distinct_split() {
+        let splits: Vec<Split> = Split::NAMES.iter().map(|n| n.parse().unwrap()).collect();
+        for (i, a) in splits.iter().enumerate() {
+            assert!(splits[..i].iter().all(|b| b != a), "{a:?} twice");
+        }
+        assert!("validation".parse::<Split>().is_err());
     }
 }

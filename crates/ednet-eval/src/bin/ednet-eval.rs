@@ -1,7 +1,8 @@
 //! `ednet-eval`: the numbers that go into papers.
 //!
 //! - `ednet-eval --checkpoint PATH [--config FILE] [--split val|test|train|train_all]
-//!   [--json OUT] [--csv OUT] [--visualize N --vis-dir DIR]`: a network on a dataset split.
+//!   [--json OUT|-] [--csv OUT|-] [--visualize N --vis-dir DIR]`: a network on a dataset
+//!   split (`--weights` is another name for `--checkpoint`).
 //! - `ednet-eval --pred DIR --gt DIR [--max-disp 192] [--allow-missing] [--json OUT]`:
 //!   saved predictions of any method.
 //! - `ednet-eval --submit kitti2015|kitti2012 --checkpoint PATH --root DIR --out DIR`: a
@@ -12,15 +13,16 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ednet_model::cpu::configure_cpu_threads;
+use ednet_backend::cli::{BackendArgs, one_of};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use ednet_backend::device::{BackendKind, inference_device};
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Split};
+use ednet_data::fs::write_output;
 use ednet_eval::config::EvalConfig;
 use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model, evaluate_predictions};
 use ednet_eval::report::EvalReport;
 use ednet_eval::submission::{KittiBenchmark, write_submission};
-use ednet_model::backend::{BackendKind, inference_device};
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig};
 
@@ -29,16 +31,17 @@ use ednet_model::{EdNet, EdNetConfig};
 #[derive(Parser)]
 #[command(name = "ednet-eval", version)]
 struct Args {
-    /// Weights: a checkpoint directory of ours, a .safetensors or a PyTorch .pth.
-    #[arg(long)]
+    /// Weights: a checkpoint directory of ours, a .safetensors or a PyTorch .pth
+    /// (`--weights` is the same argument).
+    #[arg(long, visible_alias = "weights")]
     checkpoint: Option<PathBuf>,
     /// Configuration naming the dataset and model (default: the checkpoint directory's
     /// config.toml).
     #[arg(long)]
     config: Option<PathBuf>,
     /// Split to evaluate.
-    #[arg(long, default_value = "val")]
-    split: String,
+    #[arg(long, value_parser = one_of::<Split>(&Split::NAMES), default_value = "val")]
+    split: Split,
     /// Evaluate at most this many images (0 = all).
     #[arg(long, default_value_t = 0)]
     max_images: usize,
@@ -63,10 +66,10 @@ struct Args {
     /// With --submit: the submission folder.
     #[arg(long, requires = "submit")]
     out: Option<PathBuf>,
-    /// Write the metrics as one JSON object.
+    /// Write the metrics as one JSON object to this file (`-`: standard output).
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Write the per-image metrics as CSV.
+    /// Write the per-image metrics as CSV to this file (`-`: standard output).
     #[arg(long)]
     csv: Option<PathBuf>,
     /// Write error panels (left, prediction, ground truth, error) of the first N images.
@@ -75,12 +78,9 @@ struct Args {
     /// Folder of the error panels.
     #[arg(long, default_value = "eval-visualize")]
     vis_dir: PathBuf,
-    /// Backend: flex (default), ndarray, wgpu or cuda (if compiled in).
-    #[arg(long, default_value = "flex")]
-    backend: String,
-    /// CPU threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    threads: usize,
+    /// Backend (default flex) and CPU threads (default one per core).
+    #[command(flatten)]
+    run_on: BackendArgs,
 }
 
 fn main() -> ExitCode {
@@ -107,13 +107,16 @@ fn bar(len: usize) -> ProgressBar {
 }
 
 fn write_outputs(report: &EvalReport, args: &Args) -> Result<()> {
-    print!("{}", report.table());
+    let to_stdout = |p: &Option<PathBuf>| p.as_ref().is_some_and(|p| p.as_os_str() == "-");
+    if !to_stdout(&args.json) && !to_stdout(&args.csv) {
+        print!("{}", report.table());
+    }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report.to_json()).expect("JSON serialises");
-        std::fs::write(path, text + "\n").with_context(|| format!("{}", path.display()))?;
+        write_output(path, &(text + "\n"))?;
     }
     if let Some(path) = &args.csv {
-        std::fs::write(path, report.to_csv()).with_context(|| format!("{}", path.display()))?;
+        write_output(path, &report.to_csv())?;
     }
     Ok(())
 }
@@ -138,8 +141,10 @@ fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> 
 }
 
 fn run(args: Args) -> Result<()> {
-    configure_cpu_threads(args.threads).context("setting the number of threads")?;
-    let backend: BackendKind = args.backend.parse()?;
+    args.run_on
+        .configure_cpu(0)
+        .context("setting the number of threads")?;
+    let backend = args.run_on.backend_or(BackendKind::Flex);
     if let (Some(pred), Some(gt)) = (&args.pred, &args.gt) {
         let max_disp = args.max_disp.unwrap_or(192) as f32;
         let report = evaluate_predictions(pred, gt, max_disp, args.allow_missing)?;
@@ -185,8 +190,7 @@ fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     let config = eval_config(&args, &checkpoint)?;
-    let split: Split = args.split.parse().map_err(anyhow::Error::msg)?;
-    let mut samples = config.dataset.index(split)?;
+    let mut samples = config.dataset.index(args.split)?;
     if args.max_images > 0 {
         samples.truncate(args.max_images);
     }

@@ -10,12 +10,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ednet_model::cpu::configure_cpu_threads;
+use ednet_backend::cli::{BackendArgs, one_of};
 
+use ednet_backend::device::{BackendKind, inference_device};
 use ednet_data::image_io::read_rgb;
+use ednet_eval::inference::predict_pair;
 use ednet_eval::predictions::write_prediction;
-use ednet_model::backend::{BackendKind, inference_device};
-use ednet_model::inference::predict_pair;
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
@@ -28,8 +28,9 @@ use ednet_model::{EdNet, EdNetConfig, Variant};
 #[command(name = "ednet-infer", version)]
 struct Args {
     /// Weights: a PyTorch .pth/.pt (optionally nested under `state_dict`, optionally with
-    /// `module.` prefixes), a .safetensors in the public layout, or a checkpoint directory.
-    #[arg(long)]
+    /// `module.` prefixes), a .safetensors in the public layout, or a checkpoint directory
+    /// (`--checkpoint` is the same argument).
+    #[arg(long, visible_alias = "checkpoint")]
     weights: PathBuf,
     /// Left view (PNG or JPEG), a folder of left views, or a quoted glob.
     #[arg(long)]
@@ -40,18 +41,15 @@ struct Args {
     /// Output prefix for one pair; output folder for folders and globs.
     #[arg(long)]
     out: PathBuf,
-    /// Backend: flex (CPU, default), ndarray (CPU), wgpu or cuda (if compiled in).
-    #[arg(long, default_value = "flex")]
-    backend: String,
-    /// EDNet variant of the weights (NRS, NRCo, NR, NA, NS, F).
-    #[arg(long, default_value = "F")]
-    variant: String,
+    /// EDNet variant of the weights.
+    #[arg(long, value_parser = one_of::<Variant>(&Variant::NAMES), default_value = "F")]
+    variant: Variant,
     /// Maximum disparity the network was built for (a multiple of 8).
     #[arg(long, default_value_t = 192)]
     max_disp: usize,
-    /// CPU threads (0 = all cores).
-    #[arg(long, default_value_t = 0)]
-    threads: usize,
+    /// Backend (default flex) and CPU threads (default one per core).
+    #[command(flatten)]
+    run_on: BackendArgs,
 }
 
 fn main() -> ExitCode {
@@ -65,11 +63,12 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> Result<()> {
-    configure_cpu_threads(args.threads).context("setting the number of threads")?;
-    let backend: BackendKind = args.backend.parse()?;
-    let variant: Variant = args.variant.parse().map_err(anyhow::Error::msg)?;
+    args.run_on
+        .configure_cpu(0)
+        .context("setting the number of threads")?;
+    let backend = args.run_on.backend_or(BackendKind::Flex);
     let config = EdNetConfig {
-        variant,
+        variant: args.variant,
         max_disp: args.max_disp,
         ..EdNetConfig::default()
     };

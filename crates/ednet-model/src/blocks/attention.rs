@@ -1,13 +1,11 @@
 //! Spatial attention of the residual module (Section III-C).
 
-use crate::kernels;
-use crate::kernels::relu;
 use burn::module::Module;
-use burn::nn::conv::Conv2d;
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor};
 
-use super::conv::{ConvBn, conv2d};
+use super::conv::ConvBn;
+use super::layers::{Conv2d, ConvSpec, relu};
 
 /// Conv1x1(10, 16) + BN + ReLU, Conv3x3(16, 16) + BN + ReLU, Conv1x1(16, 1), Sigmoid; no
 /// biases (`attention.attention_value.{0,1,3,4,6}` in PyTorch).
@@ -27,7 +25,7 @@ impl SpatialAttention {
         SpatialAttention {
             reduce: ConvBn::new(query_channels, 16, 1, 1, device),
             mix: ConvBn::new(16, 16, 3, 1, device),
-            project: conv2d(16, 1, 1, 1, false, device),
+            project: ConvSpec::new(16, 1, 1).without_bias().init(device),
         }
     }
 
@@ -35,6 +33,6 @@ impl SpatialAttention {
     pub fn forward(&self, query: Tensor<4>) -> Tensor<4> {
         let x = relu(self.reduce.forward(query));
         let x = relu(self.mix.forward(x));
-        sigmoid(kernels::conv2d(&self.project, x))
+        sigmoid(self.project.forward(x))
     }
 }

@@ -64,7 +64,7 @@ impl BatchNorm {
     pub fn forward<const D: usize>(&self, input: Tensor<D>) -> Tensor<D> {
         let device = input.device();
         if !(device.is_autodiff() && self.training.is_enabled()) {
-            return crate::kernels::batch_norm(
+            return ednet_backend::kernels::batch_norm(
                 input,
                 self.weight.val(),
                 self.bias.val(),
@@ -75,7 +75,7 @@ impl BatchNorm {
         }
         let dims = input.dims();
         let per_channel = dims.iter().product::<usize>() / dims[1];
-        let result = crate::kernels::batch_norm_train(
+        let result = ednet_backend::kernels::batch_norm_train(
             input,
             self.weight.val(),
             self.bias.val(),

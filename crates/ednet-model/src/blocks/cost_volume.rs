@@ -3,14 +3,11 @@
 //!
 //! Disparity convention: a left pixel at column `x` matches the right pixel at `x - d`.
 
-use crate::kernels;
-use crate::kernels::relu;
 use burn::module::Module;
-use burn::nn::PaddingConfig3d;
-use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};
+use super::layers::{Conv3d, Conv3dSpec, relu};
 
 /// Zeros in columns `x < d`, and in columns `x >= d` the `w - d` columns of `t` that start
 /// at column `from` (`from = 0`: shift right by `d`; `from = d`: keep in place).
@@ -76,6 +73,11 @@ pub struct Conv3dBn {
 }
 
 impl Conv3dBn {
+    /// Convolution, BN, ReLU.
+    pub fn forward(&self, v: Tensor<5>) -> Tensor<5> {
+        relu(self.bn.forward(self.conv.forward(v)))
+    }
+
     fn new(in_channels: usize, out_channels: usize, device: &Device) -> Self {
         Conv3dBn {
             conv: conv3d_k3(in_channels, out_channels, device),
@@ -85,10 +87,11 @@ impl Conv3dBn {
 }
 
 fn conv3d_k3(in_channels: usize, out_channels: usize, device: &Device) -> Conv3d {
-    Conv3dConfig::new([in_channels, out_channels], [3, 3, 3])
-        .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
-        .with_bias(false)
-        .init(device)
+    Conv3dSpec {
+        in_channels,
+        out_channels,
+    }
+    .init(device)
 }
 
 /// The squeezed concatenation volume's aggregation: Conv3d(2C, 32) + BN + ReLU,
@@ -117,16 +120,7 @@ impl SqueezedConcatenation {
     /// `[N, C, H, W] x 2 -> [N, levels, H, W]`.
     pub fn forward(&self, left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
         let v = concatenation_volume(left, right, levels);
-        let v = relu(
-            self.block1
-                .bn
-                .forward(kernels::conv3d(&self.block1.conv, v)),
-        );
-        let v = relu(
-            self.block2
-                .bn
-                .forward(kernels::conv3d(&self.block2.conv, v)),
-        );
-        kernels::conv3d(&self.project, v).squeeze_dim(1)
+        let v = self.block2.forward(self.block1.forward(v));
+        self.project.forward(v).squeeze_dim(1)
     }
 }

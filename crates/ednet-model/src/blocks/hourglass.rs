@@ -1,13 +1,11 @@
 //! The residual hourglass of the attention-based residual module (PSMNet-style, 2-D, no
 //! biases).
 
-use crate::kernels;
-use crate::kernels::relu;
 use burn::module::Module;
-use burn::nn::conv::Conv2d;
 use burn::tensor::{Device, Tensor};
 
-use super::conv::{ConvBn, ConvTransposeBn, conv2d};
+use super::conv::{ConvBn, ConvTransposeBn};
+use super::layers::{Conv2d, ConvSpec, relu};
 
 /// Width `P` of the hourglass.
 pub const HOURGLASS_WIDTH: usize = 32;
@@ -46,9 +44,9 @@ impl Hourglass {
             conv4: ConvBn::new(4 * p, 4 * p, 3, 1, device),
             conv5: ConvTransposeBn::new(4 * p, 2 * p, device),
             conv6: ConvTransposeBn::new(2 * p, p, device),
-            redir1: conv2d(in_channels, p, 1, 1, false, device),
-            redir2: conv2d(2 * p, 2 * p, 1, 1, false, device),
-            res: conv2d(p, 1, 1, 1, false, device),
+            redir1: ConvSpec::new(in_channels, p, 1).without_bias().init(device),
+            redir2: ConvSpec::new(2 * p, 2 * p, 1).without_bias().init(device),
+            res: ConvSpec::new(p, 1, 1).without_bias().init(device),
         }
     }
 
@@ -58,8 +56,8 @@ impl Hourglass {
         let c2 = relu(self.conv2.forward(c1));
         let c3 = relu(self.conv3.forward(c2.clone()));
         let c4 = relu(self.conv4.forward(c3));
-        let c5 = relu(self.conv5.forward(c4) + kernels::conv2d(&self.redir2, c2));
-        let c6 = relu(self.conv6.forward(c5) + kernels::conv2d(&self.redir1, x));
-        kernels::conv2d(&self.res, c6)
+        let c5 = relu(self.conv5.forward(c4) + self.redir2.forward(c2));
+        let c6 = relu(self.conv6.forward(c5) + self.redir1.forward(x));
+        self.res.forward(c6)
     }
 }

@@ -6,6 +6,7 @@ pub mod conv;
 pub mod cost_volume;
 pub mod hourglass;
 pub mod init;
+pub mod layers;
 pub mod res_block;
 pub mod residual;
 pub mod warp;

@@ -1,13 +1,10 @@
 //! `ResBlock(in, out, stride)`: the residual block of the encoder and the aggregation.
 
-use crate::kernels;
-use crate::kernels::relu;
 use burn::module::Module;
-use burn::nn::conv::Conv2d;
 use burn::tensor::{Device, Tensor};
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};
-use super::conv::conv2d;
+use super::layers::{Conv2d, ConvSpec, relu};
 
 /// The projection shortcut: Conv2d 1x1 (stride, bias) + BN (`shortcut.0`, `shortcut.1`).
 #[derive(Module, Debug)]
@@ -37,13 +34,17 @@ impl ResBlock {
     /// A block from `in_channels` to `out_channels` with the given stride.
     pub fn new(in_channels: usize, out_channels: usize, stride: usize, device: &Device) -> Self {
         let shortcut = (stride != 1 || in_channels != out_channels).then(|| Shortcut {
-            conv: conv2d(in_channels, out_channels, 1, stride, true, device),
+            conv: ConvSpec::new(in_channels, out_channels, 1)
+                .with_stride(stride)
+                .init(device),
             bn: BatchNormConfig::new(out_channels).init(device),
         });
         ResBlock {
-            conv1: conv2d(in_channels, out_channels, 3, stride, true, device),
+            conv1: ConvSpec::new(in_channels, out_channels, 3)
+                .with_stride(stride)
+                .init(device),
             bn1: BatchNormConfig::new(out_channels).init(device),
-            conv2: conv2d(out_channels, out_channels, 3, 1, true, device),
+            conv2: ConvSpec::new(out_channels, out_channels, 3).init(device),
             bn2: BatchNormConfig::new(out_channels).init(device),
             shortcut,
         }
@@ -51,10 +52,10 @@ impl ResBlock {
 
     /// `[N, in, H, W] -> [N, out, H / stride, W / stride]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let main = relu(self.bn1.forward(kernels::conv2d(&self.conv1, x.clone())));
-        let main = self.bn2.forward(kernels::conv2d(&self.conv2, main));
+        let main = relu(self.bn1.forward(self.conv1.forward(x.clone())));
+        let main = self.bn2.forward(self.conv2.forward(main));
         let skip = match &self.shortcut {
-            Some(s) => s.bn.forward(kernels::conv2d(&s.conv, x)),
+            Some(s) => s.bn.forward(s.conv.forward(x)),
             None => x,
         };
         relu(main + skip)

@@ -26,23 +26,34 @@ pub struct ResidualModule {
     pub use_error_map: bool,
 }
 
-impl ResidualModule {
-    /// The module of scale `s` whose decoder feature has `feature_channels` channels.
-    pub fn new(
-        scale: usize,
-        feature_channels: usize,
-        with_attention: bool,
-        use_error_map: bool,
-        device: &Device,
-    ) -> Self {
+/// How a [`ResidualModule`] is built.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ResidualSpec {
+    /// The scale `s`: the module works at 1 / 2^s.
+    pub scale: usize,
+    /// Channels of the decoder feature at this scale.
+    pub feature_channels: usize,
+    /// Whether the module has spatial attention (EDNet-NA has none).
+    pub attention: bool,
+    /// Whether the photometric error map is computed (zeros otherwise).
+    pub error_map: bool,
+}
+
+impl ResidualSpec {
+    /// The module.
+    pub fn init(&self, device: &Device) -> ResidualModule {
         ResidualModule {
-            attention: with_attention.then(|| SpatialAttention::new(QUERY_CHANNELS, device)),
-            hourglass: Hourglass::new(feature_channels + QUERY_CHANNELS, device),
-            scale,
-            use_error_map,
+            attention: self
+                .attention
+                .then(|| SpatialAttention::new(QUERY_CHANNELS, device)),
+            hourglass: Hourglass::new(self.feature_channels + QUERY_CHANNELS, device),
+            scale: self.scale,
+            use_error_map: self.error_map,
         }
     }
+}
 
+impl ResidualModule {
     /// The residual to add to `up` (both `[N, 1, h, w]`, full-resolution pixel units).
     ///
     /// `left` and `right` are the full-resolution normalised images `[N, 3, H, W]`,

@@ -5,17 +5,18 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use clap::{Args as ClapArgs, Parser, Subcommand};
-use ednet_model::cpu::configure_cpu_threads;
-
 use burn::tensor::{Device, Tensor, TensorData};
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use ednet_backend::cli::BackendArgs;
+use ednet_backend::device::{BackendKind, inference_device, training_device};
+use ednet_backend::resources::peak_rss_mb;
+use ednet_data::fs::write_output;
 use ednet_data::loader::Batch;
-use ednet_eval::resources::peak_rss_mb;
-use ednet_model::backend::{BackendKind, inference_device, training_device};
 use ednet_model::summary::ParameterSummary;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
-use ednet_train::step::{adam, train_step};
+use ednet_train::optim::adam;
+use ednet_train::step::train_step;
 
 /// Benchmarks of EDNet-F: median milliseconds over timed runs after warm-up, and the
 /// process's peak resident memory.
@@ -37,19 +38,16 @@ struct Common {
     /// Batch size.
     #[arg(long, default_value_t = 1)]
     batch: usize,
-    /// Backend.
-    #[arg(long, default_value = "flex")]
-    backend: String,
-    /// CPU threads.
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
+    /// Backend (default flex) and CPU threads (default 2).
+    #[command(flatten)]
+    run_on: BackendArgs,
     /// Timed runs (the median is reported).
     #[arg(long, default_value_t = 5)]
     runs: usize,
     /// Untimed warm-up runs.
     #[arg(long, default_value_t = 1)]
     warmup: usize,
-    /// Also write the result as one JSON object to this file.
+    /// Also write the result as one JSON object to this file (`-`: standard output).
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -94,6 +92,9 @@ fn input(c: &Common, seed: usize, device: &Device) -> Tensor<4> {
         device,
     )
 }
+
+/// CPU threads unless `--threads` says otherwise: the two cores of the project's machine.
+const DEFAULT_THREADS: usize = 2;
 
 /// What one timed run does.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -140,8 +141,11 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     if !c.height.is_multiple_of(64) || !c.width.is_multiple_of(64) || c.runs == 0 {
         bail!("--height and --width must be multiples of 64 and --runs at least 1");
     }
-    configure_cpu_threads(c.threads).context("thread pool")?;
-    let backend: BackendKind = c.backend.parse()?;
+    c.run_on
+        .configure_cpu(DEFAULT_THREADS)
+        .context("thread pool")?;
+    let backend = c.run_on.backend_or(BackendKind::Flex);
+    let threads = c.run_on.threads_or(DEFAULT_THREADS);
     let device = if backward {
         training_device(backend)?
     } else {
@@ -203,7 +207,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
         c.height,
         c.width,
         c.batch,
-        c.threads,
+        threads,
         times[0],
         times[times.len() - 1],
         times.len(),
@@ -212,10 +216,10 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     if let Some(path) = c.json {
         let json = serde_json::json!({
             "kind": kind, "height": c.height, "width": c.width, "batch": c.batch,
-            "backend": backend.name(), "threads": c.threads, "median_ms": median,
+            "backend": backend.name(), "threads": threads, "median_ms": median,
             "times_ms": times, "peak_rss_mb": rss,
         });
-        std::fs::write(&path, json.to_string()).with_context(|| format!("{}", path.display()))?;
+        write_output(&path, &format!("{json}\n"))?;
     }
     Ok(())
 }
@@ -239,94 +243,57 @@ fn sync(t: Tensor<4>) {
     let _ = t.sum().into_scalar::<f32>();
 }
 
+/// Inference time of each of the network's five stages, each run on the real output of
+/// the stages before it.
 fn profile(c: Common) -> Result<()> {
-    use ednet_model::blocks::cost_volume::correlation_volume;
-    configure_cpu_threads(c.threads).context("thread pool")?;
-    let device = inference_device(c.backend.parse()?)?;
+    c.run_on
+        .configure_cpu(DEFAULT_THREADS)
+        .context("thread pool")?;
+    let device = inference_device(c.run_on.backend_or(BackendKind::Flex))?;
     let m = EdNet::new(&EdNetConfig::default(), &device);
     let (left, right) = (input(&c, 1, &device), input(&c, 2, &device));
-    let (h, w, n) = (c.height, c.width, c.batch);
-    let feat = |ch: usize, div: usize| Tensor::<4>::ones([n, ch, h / div, w / div], &device) * 0.5;
-    let enc = |x: Tensor<4>| m.conv3.forward(m.conv2.forward(m.conv1.forward(x)));
-    let (l3, r3) = (enc(left.clone()), enc(right.clone()));
-    let levels = 24;
-    let mut rows: Vec<(&str, f64)> = Vec::new();
-    rows.push((
-        "encoder conv1-conv3 (both views)",
-        median_ms(c.runs, || {
-            sync(enc(left.clone()));
-            sync(enc(right.clone()));
-        }),
-    ));
-    rows.push((
-        "correlation volume",
-        median_ms(c.runs, || {
-            sync(correlation_volume(l3.clone(), r3.clone(), levels))
-        }),
-    ));
-    rows.push((
-        "conv_redir",
-        median_ms(c.runs, || sync(m.conv_redir.forward(l3.clone()))),
-    ));
-    let (compress, conv3d) = (
-        m.conv_compress.as_ref().unwrap(),
-        m.conv3d.as_ref().unwrap(),
-    );
-    rows.push((
-        "squeezed concatenation (compress + 3-D convs)",
-        median_ms(c.runs, || {
-            sync(conv3d.forward(
-                compress.forward(l3.clone()),
-                compress.forward(r3.clone()),
-                levels,
-            ))
-        }),
-    ));
-    let combined = feat(80, 8);
-    rows.push((
-        "aggregation conv3_1-conv6_1",
-        median_ms(c.runs, || {
-            let x = m.conv3_1.forward(combined.clone());
-            let x = m.conv4_1.forward(m.conv4.forward(x));
-            let x = m.conv5_1.forward(m.conv5.forward(x));
-            sync(m.conv6_1.forward(m.conv6.forward(x)));
-        }),
-    ));
-    let step =
-        |up: &ednet_model::blocks::conv::UpConv,
-         i: &burn::nn::conv::ConvTranspose2d,
-         x: Tensor<4>,
-         skip: Tensor<4>| { i.forward(Tensor::cat(vec![up.forward(x), skip], 1)) };
-    rows.push((
-        "decoder iconv5-iconv0 + disp3",
-        median_ms(c.runs, || {
-            let i5 = step(&m.upconv5, &m.iconv5, feat(1024, 64), feat(512, 32));
-            let i4 = step(&m.upconv4, &m.iconv4, i5, feat(512, 16));
-            let i3 = step(&m.upconv3, &m.iconv3, i4, feat(256, 8));
-            sync(m.disp3.forward(i3.clone()));
-            let i2 = step(&m.upconv2, &m.iconv2, i3, feat(128, 4));
-            let i1 = step(&m.upconv1, &m.iconv1, i2, feat(64, 2));
-            sync(step(&m.upconv0, &m.iconv0, i1, feat(3, 1)));
-        }),
-    ));
-    for (name, module, ch, div) in [
-        ("residual module 1/4", &m.res_submodule_2, 64, 4),
-        ("residual module 1/2", &m.res_submodule_1, 32, 2),
-        ("residual module 1/1", &m.res_submodule_0, 32, 1),
-    ] {
-        let module = module.as_ref().unwrap();
-        let up = feat(1, div) * 20.0;
-        rows.push((
-            name,
+    let (l, r) = (m.features(left.clone()), m.features(right.clone()));
+    let volume = m.cost_volume(l.conv3.clone(), r.conv3.clone());
+    let aggregated = m.aggregation(volume.clone());
+    let decoded = m.decoder(aggregated.clone(), &l, &left);
+    let rows: Vec<(&str, f64)> = vec![
+        (
+            "features: encoder conv1-conv3 (both views)",
             median_ms(c.runs, || {
-                sync(module.forward(left.clone(), right.clone(), up.clone(), feat(ch, div)))
+                sync(m.features(left.clone()).conv3);
+                sync(m.features(right.clone()).conv3);
             }),
-        ));
-    }
+        ),
+        (
+            "cost volumes: redir + correlation + squeezed concatenation",
+            median_ms(c.runs, || {
+                sync(m.cost_volume(l.conv3.clone(), r.conv3.clone()))
+            }),
+        ),
+        (
+            "aggregation: conv3_1-conv6_1",
+            median_ms(c.runs, || sync(m.aggregation(volume.clone()).conv6_1)),
+        ),
+        (
+            "decoder: upconv5-upconv0, iconv5-iconv0, disp3",
+            median_ms(c.runs, || {
+                sync(m.decoder(aggregated.clone(), &l, &left).iconv0)
+            }),
+        ),
+        (
+            "refinement: residual modules 1/4, 1/2, 1/1",
+            median_ms(c.runs, || {
+                sync(m.refinement(decoded.clone(), &left, &right).full)
+            }),
+        ),
+    ];
     let total: f64 = rows.iter().map(|r| r.1).sum();
     println!(
         "| stage ({} x {}, batch {}, {} threads) | ms | share |",
-        h, w, n, c.threads
+        c.height,
+        c.width,
+        c.batch,
+        c.run_on.threads_or(DEFAULT_THREADS)
     );
     println!("| --- | --- | --- |");
     for (name, ms) in rows {

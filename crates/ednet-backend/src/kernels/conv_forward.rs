@@ -6,6 +6,8 @@
 
 use rayon::prelude::*;
 
+use super::uninit::written_by;
+
 use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
@@ -19,30 +21,29 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(w.len(), g.weight_len(), "weight size");
     let len = g.batch * g.out_channels * g.output_len();
-    // Not zeroed: the tiles cover every output position, and each product overwrites its part.
-    let mut y: Vec<std::mem::MaybeUninit<f32>> = Vec::with_capacity(len);
-    // SAFETY: MaybeUninit needs no initialisation.
-    unsafe { y.set_len(len) };
     let tiles = tiles(g, tile_floats);
-    let out = OutPtr(y.as_mut_ptr().cast());
     let workers = rayon::current_num_threads().max(1);
-    if tiles.len() < 2 * workers {
-        with_columns(|cols| {
-            for tile in &tiles {
-                // SAFETY: one tile at a time writes its own part of `y`.
-                unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::Rayon(0)) };
-            }
-        });
-    } else {
-        tiles.par_iter().for_each(|tile| {
-            // SAFETY: tiles cover disjoint output positions, so each writes a disjoint part.
-            with_columns(|cols| unsafe {
-                tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None)
+    // Not zeroed: the tiles cover every output position, and each product overwrites its part.
+    let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
+        let out = OutPtr(y.as_mut_ptr().cast());
+        if tiles.len() < 2 * workers {
+            with_columns(|cols| {
+                for tile in &tiles {
+                    // SAFETY: one tile at a time writes its own part of `y`.
+                    unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::Rayon(0)) };
+                }
             });
-        });
-    }
-    // SAFETY: every element was written by exactly one tile's product.
-    unsafe { std::mem::transmute::<Vec<std::mem::MaybeUninit<f32>>, Vec<f32>>(y) }
+        } else {
+            tiles.par_iter().for_each(|tile| {
+                // SAFETY: tiles cover disjoint output positions, so each writes a disjoint part.
+                with_columns(|cols| unsafe {
+                    tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None)
+                });
+            });
+        }
+    };
+    // SAFETY: every element is written by exactly one tile's product.
+    unsafe { written_by(len, write) }
 }
 
 /// The output buffer, shared by tiles that write disjoint parts of it.

@@ -1,12 +1,13 @@
-//! Convolution layers with fast weight gradients on the CPU backend.
+//! Fast operations on the CPU backend, each with Burn's signature and Burn's result.
 //!
 //! Burn's generic convolution backward computes the weight gradient as another convolution whose
 //! kernel is the whole output gradient, which burn-flex runs slowly (about 45 % of a training
-//! step). These functions run a layer exactly like its `forward` does; when the tensors are
-//! autodiff tensors on burn-flex they record an operation whose backward computes the weight
-//! gradient as tiled im2col + matrix products ([`weight_grad`]) and the input gradient with
-//! Burn's own kernels. On every other backend, and for grouped convolutions, they call the
-//! layer's own `forward` (so do layers with `Same` or `Valid` padding: EDNet's are explicit).
+//! step). The convolutions here compute exactly what `burn::tensor::module::conv2d` (and
+//! `conv3d`, `conv_transpose2d`) computes; on burn-flex f32 tensors they run im2col + matrix
+//! products ([`conv_forward`]), and on autodiff burn-flex tensors they record an operation
+//! whose backward computes the weight gradient as tiled im2col + matrix products
+//! ([`weight_grad`]). Batch normalisation, rectifiers and bias are fused, multi-threaded passes.
+//! On every other backend, and for grouped convolutions, each function calls Burn's own.
 
 pub mod adam;
 pub mod conv_forward;
@@ -19,63 +20,70 @@ mod flex_pointwise;
 pub mod pointwise;
 #[cfg(test)]
 mod test_support;
+mod uninit;
 pub mod weight_grad;
 
-use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose2d};
-use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::tensor::Tensor;
 use burn::tensor::module::BatchNormTrainOutput;
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 
-/// `conv.forward(x)`, with the fast weight gradient where it applies.
-pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+/// `burn::tensor::module::conv2d`, with the fast forward and gradients where they apply
+/// (burn-flex f32 tensors, one group).
+pub fn conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+) -> Tensor<4> {
     #[cfg(feature = "flex")]
-    if let (1, PaddingConfig2d::Explicit(top, left, bottom, right)) = (conv.groups, &conv.padding) {
-        let (top, left, bottom, right) = (*top, *left, *bottom, *right);
-        let options = ConvOptions::new_with_padding(
-            conv.stride,
-            [(top, bottom), (left, right)],
-            conv.dilation,
-            1,
-        );
-        match flex_conv::conv2d(x, conv.weight.val(), options) {
-            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
-            Err(x) => return conv.forward(x),
+    let x = if options.groups == 1 {
+        match flex_conv::conv2d(x, weight.clone(), options.clone()) {
+            Ok(y) => return add_bias(y, bias),
+            Err(x) => x,
         }
-    }
-    conv.forward(x)
+    } else {
+        x
+    };
+    burn::tensor::module::conv2d(x, weight, bias, options)
 }
 
-/// `conv.forward(x)`, with the fast weight gradient where it applies.
-pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+/// `burn::tensor::module::conv3d`, with the fast forward and gradients where they apply.
+pub fn conv3d(
+    x: Tensor<5>,
+    weight: Tensor<5>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<3>,
+) -> Tensor<5> {
     #[cfg(feature = "flex")]
-    if let (1, PaddingConfig3d::Explicit(d, h, w)) = (conv.groups, &conv.padding) {
-        let options = ConvOptions::new(conv.stride, [*d, *h, *w], conv.dilation, 1);
-        match flex_conv::conv3d(x, conv.weight.val(), options) {
-            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
-            Err(x) => return conv.forward(x),
+    let x = if options.groups == 1 {
+        match flex_conv::conv3d(x, weight.clone(), options.clone()) {
+            Ok(y) => return add_bias(y, bias),
+            Err(x) => x,
         }
-    }
-    conv.forward(x)
+    } else {
+        x
+    };
+    burn::tensor::module::conv3d(x, weight, bias, options)
 }
 
-/// `conv.forward(x)`, with the fast weight gradient where it applies.
-pub fn conv_transpose2d(conv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
+/// `burn::tensor::module::conv_transpose2d`, with the fast forward and gradients where they
+/// apply.
+pub fn conv_transpose2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvTransposeOptions<2>,
+) -> Tensor<4> {
     #[cfg(feature = "flex")]
-    if conv.groups == 1 {
-        let options = ConvTransposeOptions::new(
-            conv.stride,
-            conv.padding,
-            conv.padding_out,
-            conv.dilation,
-            1,
-        );
-        match flex_conv::conv_transpose2d(x, conv.weight.val(), options) {
-            Ok(y) => return add_bias(y, conv.bias.as_ref().map(|b| b.val())),
-            Err(x) => return conv.forward(x),
+    let x = if options.groups == 1 {
+        match flex_conv::conv_transpose2d(x, weight.clone(), options.clone()) {
+            Ok(y) => return add_bias(y, bias),
+            Err(x) => x,
         }
-    }
-    conv.forward(x)
+    } else {
+        x
+    };
+    burn::tensor::module::conv_transpose2d(x, weight, bias, options)
 }
 
 /// `burn::tensor::module::batch_norm_train`: batch normalisation with the batch's own
@@ -159,8 +167,65 @@ fn add_bias<const D: usize>(y: Tensor<D>, bias: Option<Tensor<1>>) -> Tensor<D> 
 mod tests {
     use super::*;
     use burn::module::Param;
-    use burn::nn::conv::{Conv2dConfig, Conv3dConfig, ConvTranspose2dConfig};
+    use burn::nn::conv::{
+        Conv2d, Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose2d, ConvTranspose2dConfig,
+    };
+    use burn::nn::{PaddingConfig2d, PaddingConfig3d};
     use burn::tensor::{Device, Distribution};
+
+    /// Our `conv2d` with the hyper-parameters of a Burn layer with explicit padding (or
+    /// `same` padding of a stride-1 `k x k` kernel, `(k - 1) / 2` on every side).
+    fn ours_2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+        let [kh, kw] = conv.kernel_size;
+        let (top, left, bottom, right) = match conv.padding {
+            PaddingConfig2d::Explicit(t, l, b, r) => (t, l, b, r),
+            PaddingConfig2d::Same => ((kh - 1) / 2, (kw - 1) / 2, (kh - 1) / 2, (kw - 1) / 2),
+            PaddingConfig2d::Valid => (0, 0, 0, 0),
+        };
+        let options = ConvOptions::new_with_padding(
+            conv.stride,
+            [(top, bottom), (left, right)],
+            conv.dilation,
+            conv.groups,
+        );
+        conv2d(
+            x,
+            conv.weight.val(),
+            conv.bias.as_ref().map(|b| b.val()),
+            options,
+        )
+    }
+
+    /// Our `conv3d` with the hyper-parameters of a Burn layer with explicit padding.
+    fn ours_3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+        let PaddingConfig3d::Explicit(d, h, w) = conv.padding else {
+            panic!("the tests use explicit padding");
+        };
+        let options = ConvOptions::new(conv.stride, [d, h, w], conv.dilation, conv.groups);
+        conv3d(
+            x,
+            conv.weight.val(),
+            conv.bias.as_ref().map(|b| b.val()),
+            options,
+        )
+    }
+
+    /// Our `conv_transpose2d` with the hyper-parameters of a Burn layer.
+    fn ours_transposed(conv: &ConvTranspose2d, x: Tensor<4>) -> Tensor<4> {
+        let options = ConvTransposeOptions::new(
+            conv.stride,
+            conv.padding,
+            conv.padding_out,
+            conv.dilation,
+            conv.groups,
+        );
+        conv_transpose2d(
+            x,
+            conv.weight.val(),
+            conv.bias.as_ref().map(|b| b.val()),
+            options,
+        )
+    }
 
     fn device() -> Device {
         Device::flex().autodiff()
@@ -238,7 +303,7 @@ mod tests {
                 x,
                 &conv.weight,
                 &bias,
-                |x| conv2d(&conv, x),
+                |x| ours_2d(&conv, x),
                 |x| conv.forward(x),
             );
         }
@@ -256,7 +321,7 @@ mod tests {
             x,
             &conv.weight,
             &bias,
-            |x| conv3d(&conv, x),
+            |x| ours_3d(&conv, x),
             |x| conv.forward(x),
         );
     }
@@ -276,7 +341,7 @@ mod tests {
                 x,
                 &conv.weight,
                 &bias,
-                |x| conv_transpose2d(&conv, x),
+                |x| ours_transposed(&conv, x),
                 |x| conv.forward(x),
             );
         }
@@ -306,7 +371,7 @@ mod tests {
                 .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
                 .init(&device);
             let x = Tensor::<4>::random([2, 4, 13, 11], Distribution::Default, &device);
-            assert_close("conv2d", conv2d(&conv, x.clone()), conv.forward(x));
+            assert_close("conv2d", ours_2d(&conv, x.clone()), conv.forward(x));
         }
         for (k, stride, pad, pad_out) in [
             (3, 1, 1, 0),
@@ -324,7 +389,7 @@ mod tests {
             let x = Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device);
             assert_close(
                 "transposed",
-                conv_transpose2d(&conv, x.clone()),
+                ours_transposed(&conv, x.clone()),
                 conv.forward(x),
             );
         }
@@ -332,26 +397,24 @@ mod tests {
             .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
             .init(&device);
         let x = Tensor::<5>::random([1, 3, 4, 6, 5], Distribution::Default, &device);
-        assert_close("conv3d", conv3d(&conv, x.clone()), conv.forward(x));
+        assert_close("conv3d", ours_3d(&conv, x.clone()), conv.forward(x));
     }
 
     #[test]
-    fn grouped_and_same_padded_layers_run_as_burn_runs_them() {
+    fn grouped_convolutions_run_as_burn_runs_them_and_same_padding_matches() {
         let device = Device::flex();
         let grouped = Conv2dConfig::new([4, 6], [3, 3])
             .with_groups(2)
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device);
+        let x = Tensor::<4>::random([1, 4, 6, 7], Distribution::Default, &device);
+        assert_eq!(
+            ours_2d(&grouped, x.clone()).into_data(),
+            grouped.forward(x.clone()).into_data()
+        );
         let same = Conv2dConfig::new([4, 6], [3, 3])
             .with_padding(PaddingConfig2d::Same)
             .init(&device);
-        let x = Tensor::<4>::random([1, 4, 6, 7], Distribution::Default, &device);
-        for conv in [grouped, same] {
-            let (a, b) = (
-                conv2d(&conv, x.clone()).into_data(),
-                conv.forward(x.clone()).into_data(),
-            );
-            assert_eq!(a, b);
-        }
+        assert_close("same", ours_2d(&same, x.clone()), same.forward(x));
     }
 }

@@ -13,6 +13,8 @@
 
 use rayon::prelude::*;
 
+use super::uninit::written_by;
+
 /// Largest unfolded tile, in floats (256 KB; a tile is at least one output row, up to about
 /// 1.5 MB for EDNet's full-resolution layers). Tiles that stay in a core's L2 cache between
 /// being unfolded and being packed by the matrix product measured 5-15 % faster per training
@@ -183,22 +185,21 @@ fn sum_of_tiles(
     let Some((first, rest)) = tiles.split_first() else {
         return vec![0.0; len];
     };
-    let mut acc: Vec<std::mem::MaybeUninit<f32>> = Vec::with_capacity(len);
-    // SAFETY: MaybeUninit needs no initialisation.
-    unsafe { acc.set_len(len) };
-    let out = acc.as_mut_ptr().cast::<f32>();
-    with_columns(|cols| {
-        // SAFETY: `out` holds `len` values; the first product writes every one of them without
-        // reading any, the later ones read what the first wrote.
-        unsafe {
-            accumulate_tile(g, x, dy, *first, cols, out, false, parallelism);
-            for tile in rest {
-                accumulate_tile(g, x, dy, *tile, cols, out, true, parallelism);
+    let write = |acc: &mut [std::mem::MaybeUninit<f32>]| {
+        let out = acc.as_mut_ptr().cast::<f32>();
+        with_columns(|cols| {
+            // SAFETY: `out` holds `len` values; the first product writes every one of them
+            // without reading any, the later ones read what the first wrote.
+            unsafe {
+                accumulate_tile(g, x, dy, *first, cols, out, false, parallelism);
+                for tile in rest {
+                    accumulate_tile(g, x, dy, *tile, cols, out, true, parallelism);
+                }
             }
-        }
-    });
-    // SAFETY: every value was written by the first tile's product.
-    unsafe { std::mem::transmute::<Vec<std::mem::MaybeUninit<f32>>, Vec<f32>>(acc) }
+        });
+    };
+    // SAFETY: every value is written by the first tile's product.
+    unsafe { written_by(len, write) }
 }
 
 /// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major),

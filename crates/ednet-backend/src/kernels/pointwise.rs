@@ -9,6 +9,8 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
+use super::uninit::written_by;
+
 /// Elements handled by one parallel task at least.
 const TASK_ELEMENTS: usize = 1 << 15;
 
@@ -102,17 +104,16 @@ pub(super) fn build(
     min_chunks: usize,
     fill: impl Fn(usize, &mut [MaybeUninit<f32>]) + Sync + Send,
 ) -> Vec<f32> {
-    let mut out: Vec<MaybeUninit<f32>> = Vec::with_capacity(len);
-    // SAFETY: MaybeUninit needs no initialisation.
-    unsafe { out.set_len(len) };
-    if len > 0 {
-        out.par_chunks_mut(chunk.max(1))
-            .enumerate()
-            .with_min_len(min_chunks.max(1))
-            .for_each(|(index, part)| fill(index, part));
-    }
-    // SAFETY: `fill` wrote every value of every chunk.
-    unsafe { std::mem::transmute::<Vec<MaybeUninit<f32>>, Vec<f32>>(out) }
+    let write = |out: &mut [MaybeUninit<f32>]| {
+        if len > 0 {
+            out.par_chunks_mut(chunk.max(1))
+                .enumerate()
+                .with_min_len(min_chunks.max(1))
+                .for_each(|(index, part)| fill(index, part));
+        }
+    };
+    // SAFETY: `fill` writes every value of every chunk.
+    unsafe { written_by(len, write) }
 }
 
 /// Per-channel mean and biased variance (the mean of squared deviations from the mean).

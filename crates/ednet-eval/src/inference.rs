@@ -6,7 +6,7 @@ use ednet_data::disparity::DisparityMap;
 use ednet_data::image_io::RgbImage;
 use ednet_data::transforms::{Padding, normalize_imagenet, pad_planar, unpad_planar};
 
-use crate::model::EdNet;
+use ednet_model::EdNet;
 
 /// The spatial multiple EDNet's encoder needs.
 pub const SIZE_MULTIPLE: usize = 64;
@@ -80,7 +80,7 @@ pub fn predict_pair(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::EdNetConfig;
+    use ednet_model::EdNetConfig;
 
     fn image(width: usize, height: usize, seed: u8) -> RgbImage {
         RgbImage {
