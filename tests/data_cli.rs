@@ -153,3 +153,38 @@ fn stats_on_bad_input_fails_on_stderr_naming_the_file() {
         );
     }
 }
+
+/// `--json FILE` writes the report to the file (the table still goes to stdout), `--json -`
+/// writes it to stdout alone, and the old bare `--json` still works with a warning.
+#[test]
+fn check_json_takes_a_path_or_a_dash_and_the_old_form_warns() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("kitti2015");
+    synth("kitti2015", &root);
+    let report = dir.path().join("report.json");
+    let base = [
+        "check",
+        "--layout",
+        "kitti2015",
+        "--root",
+        root.to_str().unwrap(),
+    ];
+    let with = |extra: &[&str]| ednet_data(&[&base[..], extra].concat());
+
+    let o = with(&["--json", report.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(text(&o.stdout).contains("OK: no problem found"));
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(file["ok"], true);
+
+    let o = with(&["--json", "-"]);
+    let stdout: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
+    assert_eq!(stdout, file);
+    assert!(!text(&o.stderr).contains("warning"));
+
+    let o = with(&["--json"]);
+    let old: serde_json::Value = serde_json::from_str(text(&o.stdout).trim()).unwrap();
+    assert_eq!(old, file);
+    assert!(text(&o.stderr).contains("--json -"), "{}", text(&o.stderr));
+}

@@ -51,6 +51,15 @@ fn saved_predictions_are_matched_by_name_across_formats() {
     let o = eval(&["--pred", s(&pred), "--gt", s(&gt), "--json", s(&out)]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let m = json(&out);
+    // `--json -`: the same object on stdout, instead of the table.
+    let o = eval(&["--pred", s(&pred), "--gt", s(&gt), "--json", "-"]);
+    let mut stdout: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    // Everything but the process's own peak memory.
+    let mut same = m.clone();
+    for v in [&mut stdout, &mut same] {
+        v.as_object_mut().unwrap().remove("peak_rss_mb");
+    }
+    assert_eq!(stdout, same);
     // Valid pixels: a 10 (e 2), a 40 (e 0.5), b 20 (e 4), b 50 (e 0): EPE 6.5 / 4.
     assert_eq!(m["pixels"], 4);
     assert_eq!(m["images"], 2);

@@ -176,3 +176,50 @@ fn folders_and_globs_of_pairs_are_matched_by_file_name() {
         "{err}"
     );
 }
+
+/// `--checkpoint` is another name for `--weights`, `--variant` takes the paper's names with
+/// or without `EDNet-`, and `--help` lists the backends and variants.
+#[test]
+fn weights_aliases_and_typed_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let (weights, left, right) = setup(dir.path(), 64, 64);
+    let run = |weights_flag: &str, variant: &str, out: &str| {
+        let prefix = dir.path().join(out);
+        let o = infer(&[
+            weights_flag,
+            &weights,
+            "--left",
+            &left,
+            "--right",
+            &right,
+            "--out",
+            prefix.to_str().unwrap(),
+            "--variant",
+            variant,
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        read_disparity(dir.path().join(format!("{out}.pfm")))
+            .unwrap()
+            .data
+    };
+    assert_eq!(
+        run("--weights", "F", "a"),
+        run("--checkpoint", "EDNet-F", "b")
+    );
+    let help = String::from_utf8_lossy(&infer(&["--help"]).stdout).into_owned();
+    assert!(help.contains("flex, ndarray, wgpu, vulkan, cuda"), "{help}");
+    assert!(help.contains("NRS, NRCo, NR, NA, NS, F"), "{help}");
+    let o = infer(&[
+        "--weights",
+        &weights,
+        "--left",
+        &left,
+        "--right",
+        &right,
+        "--out",
+        "x",
+        "--variant",
+        "G",
+    ]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("NRS"));
+}

@@ -63,13 +63,13 @@ where
 }
 
 /// The backend names, in the order of [`BackendKind::ALL`].
-pub const BACKEND_NAMES: [&str; 4] = ["flex", "ndarray", "wgpu", "cuda"];
+pub const BACKEND_NAMES: [&str; 5] = ["flex", "ndarray", "wgpu", "vulkan", "cuda"];
 
 /// `--backend` and `--threads`: where a network runs.
 #[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]
 pub struct BackendArgs {
-    /// Backend to run on: flex (CPU, the default), ndarray (CPU, inference only), wgpu or
-    /// cuda (GPU, when compiled in).
+    /// Backend to run on: flex (CPU, the default), ndarray (CPU, inference only), wgpu,
+    /// vulkan or cuda (GPU, when compiled in).
     #[arg(long, value_parser = one_of::<BackendKind>(&BACKEND_NAMES))]
     pub backend: Option<BackendKind>,
     /// CPU worker threads (0 = one per core).
@@ -123,12 +123,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("unknown backend \"tpu\""), "{err}");
-        assert!(err.contains("flex, ndarray, wgpu, cuda"), "{err}");
+        assert!(err.contains("flex, ndarray, wgpu, vulkan, cuda"), "{err}");
         let help = Cli::try_parse_from(["x", "--help"])
             .unwrap_err()
             .to_string();
         assert!(
-            help.contains("[possible values: flex, ndarray, wgpu, cuda]"),
+            help.contains("[possible values: flex, ndarray, wgpu, vulkan, cuda]"),
             "{help}"
         );
     }

@@ -2,7 +2,8 @@
 //!
 //! `flex` (burn-flex, pure Rust, multi-threaded) is the default CPU backend and the only CPU
 //! backend that trains EDNet; `ndarray` runs inference only (it lacks a bilinear
-//! interpolation backward); `wgpu` (Vulkan / Metal / DX12) and `cuda` are cargo features.
+//! interpolation backward); `wgpu` (Vulkan / Metal / DX12), `vulkan` (wgpu pinned to Vulkan
+//! with SPIR-V shaders) and `cuda` are cargo features.
 
 use std::fmt;
 use std::str::FromStr;
@@ -22,16 +23,19 @@ pub enum BackendKind {
     Ndarray,
     /// burn-wgpu: GPUs through Vulkan, Metal or DX12 (cargo feature `wgpu`).
     Wgpu,
+    /// burn-wgpu pinned to Vulkan, with CubeCL's SPIR-V compiler (cargo feature `vulkan`).
+    Vulkan,
     /// burn-cuda: NVIDIA GPUs (cargo feature `cuda`).
     Cuda,
 }
 
 impl BackendKind {
     /// Every backend, compiled in or not.
-    pub const ALL: [BackendKind; 4] = [
+    pub const ALL: [BackendKind; 5] = [
         BackendKind::Flex,
         BackendKind::Ndarray,
         BackendKind::Wgpu,
+        BackendKind::Vulkan,
         BackendKind::Cuda,
     ];
 
@@ -41,6 +45,7 @@ impl BackendKind {
             BackendKind::Flex => "flex",
             BackendKind::Ndarray => "ndarray",
             BackendKind::Wgpu => "wgpu",
+            BackendKind::Vulkan => "vulkan",
             BackendKind::Cuda => "cuda",
         }
     }
@@ -56,6 +61,7 @@ impl BackendKind {
             BackendKind::Flex => cfg!(feature = "flex"),
             BackendKind::Ndarray => cfg!(feature = "ndarray"),
             BackendKind::Wgpu => cfg!(feature = "wgpu"),
+            BackendKind::Vulkan => cfg!(feature = "vulkan"),
             BackendKind::Cuda => cfg!(feature = "cuda"),
         }
     }
@@ -86,7 +92,7 @@ impl FromStr for BackendKind {
 #[derive(Debug, thiserror::Error)]
 pub enum BackendError {
     /// Not one of the backend names.
-    #[error("unknown backend {0:?}: expected one of flex, ndarray, wgpu, cuda")]
+    #[error("unknown backend {0:?}: expected one of flex, ndarray, wgpu, vulkan, cuda")]
     Unknown(String),
     /// Known but not compiled into this binary.
     #[error(
@@ -130,6 +136,10 @@ fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
         BackendKind::Ndarray => return Ok(Device::ndarray()),
         #[cfg(feature = "wgpu")]
         BackendKind::Wgpu => return Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+        #[cfg(feature = "vulkan")]
+        BackendKind::Vulkan => {
+            return Ok(Device::vulkan(burn::tensor::DeviceKind::DefaultDevice));
+        }
         #[cfg(feature = "cuda")]
         BackendKind::Cuda => return Ok(Device::cuda(0usize)),
         _ => {}
@@ -146,11 +156,24 @@ fn raw_device_at(kind: BackendKind, index: usize) -> Result<Device, BackendError
         BackendKind::Wgpu if index > 0 => {
             return Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(index)));
         }
+        #[cfg(feature = "vulkan")]
+        BackendKind::Vulkan if index > 0 => {
+            return Ok(Device::vulkan(burn::tensor::DeviceKind::DiscreteGpu(index)));
+        }
         #[cfg(feature = "cuda")]
         BackendKind::Cuda => return Ok(Device::cuda(index)),
         _ => {}
     }
     raw_device(kind)
+}
+
+/// The message of a caught panic, when it has one (Burn's GPU backends report device
+/// failures, such as running out of memory or losing the device, as panics).
+pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> Option<String> {
+    payload
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
 }
 
 /// Runs a one-element computation on `device` to find out whether it works. GPU backends
@@ -171,24 +194,73 @@ fn probe(kind: BackendKind, device: &Device) -> Result<(), BackendError> {
             backend: kind,
             reason: format!("self-test computed {v} instead of 4"),
         }),
-        Err(payload) => {
-            let reason = payload
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_else(|| "the backend panicked while starting".into());
-            Err(BackendError::NoDevice {
-                backend: kind,
-                reason,
-            })
-        }
+        Err(payload) => Err(BackendError::NoDevice {
+            backend: kind,
+            reason: panic_message(payload.as_ref())
+                .unwrap_or_else(|| "the backend panicked while starting".into()),
+        }),
     }
+}
+
+/// The CPU device on which seeded initial weights are drawn, so that a seed means one network
+/// whatever the device it runs on (the backends' random generators differ): burn-flex, or
+/// `None` in a build without it.
+pub fn initialisation_device() -> Option<Device> {
+    #[cfg(feature = "flex")]
+    return Some(Device::flex());
+    #[cfg(not(feature = "flex"))]
+    None
+}
+
+/// What a GPU backend runs on, for users to see: the adapter that wgpu's default choice
+/// (high performance) picks, with its type and graphics API. `None` for the CPU backends.
+pub fn describe_gpu(kind: BackendKind) -> Option<String> {
+    match kind {
+        #[cfg(feature = "wgpu")]
+        BackendKind::Wgpu | BackendKind::Vulkan => {
+            use burn::tensor::wgpu::wgpu;
+            let backends = if kind == BackendKind::Vulkan {
+                wgpu::Backends::VULKAN
+            } else {
+                wgpu::Backends::all()
+            };
+            let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle();
+            descriptor.backends = backends;
+            let instance = wgpu::Instance::new(descriptor);
+            let options = wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                ..wgpu::RequestAdapterOptions::default()
+            };
+            let adapter =
+                futures_lite::future::block_on(instance.request_adapter(&options)).ok()?;
+            let info = adapter.get_info();
+            Some(format!(
+                "{} ({:?}, {:?}, driver {} {})",
+                info.name, info.device_type, info.backend, info.driver, info.driver_info
+            ))
+        }
+        BackendKind::Cuda => Some("CUDA device 0 (see nvidia-smi for its name)".into()),
+        _ => None,
+    }
+}
+
+/// Says once per process, on stderr, which GPU a GPU backend runs on.
+fn announce(kind: BackendKind) {
+    static ANNOUNCED: std::sync::Once = std::sync::Once::new();
+    if matches!(kind, BackendKind::Flex | BackendKind::Ndarray) {
+        return;
+    }
+    ANNOUNCED.call_once(|| {
+        let what = describe_gpu(kind).unwrap_or_else(|| "an adapter wgpu did not describe".into());
+        eprintln!("{kind}: running on {what}");
+    });
 }
 
 /// A working device of backend `kind` for inference.
 pub fn inference_device(kind: BackendKind) -> Result<Device, BackendError> {
     let device = raw_device(kind)?;
     probe(kind, &device)?;
+    announce(kind);
     Ok(device)
 }
 
@@ -216,6 +288,7 @@ pub fn training_devices(kind: BackendKind, count: usize) -> Result<Vec<Device>, 
                 raw_device(kind)?
             };
             probe(kind, &device)?;
+            announce(kind);
             Ok(device.autodiff())
         })
         .collect()

@@ -7,13 +7,18 @@
 //! - [`kernels`]: burn-flex kernels for convolutions (forward and both gradients), batch
 //!   normalisation, rectifiers, bias and Adam. Each entry point takes Burn tensors and falls
 //!   back to Burn's own operation on every other backend.
+//! - [`ops`]: operations rewritten so that they run forward and backward on every backend
+//!   (workarounds for the GPU backends' gaps).
 //! - [`resources`]: peak memory of the process.
 //! - [`cli`]: the command-line arguments every binary shares (backend, threads).
+//! - [`testing`]: the GPU device for test suites, or a clear skip.
 
 pub mod cli;
 pub mod cpu;
 pub mod device;
 pub mod kernels;
+pub mod ops;
 pub mod resources;
+pub mod testing;
 
 pub use device::{BackendError, BackendKind};

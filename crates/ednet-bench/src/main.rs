@@ -67,6 +67,8 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
+    env_logger::init();
     match Cli::parse().command {
         Command::Infer(c) => bench(c, Kind::Inference),
         Command::Train(c) => bench(c, Kind::TrainStep),
@@ -194,6 +196,10 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
                 .sum()
                 .into_scalar::<f32>();
         }
+        // GPU backends run asynchronously: wait for the device before reading the clock.
+        device
+            .sync()
+            .map_err(|e| anyhow::anyhow!("{backend}: the device failed: {e:?}"))?;
         if run >= c.warmup {
             times.push(start.elapsed().as_secs_f64() * 1000.0);
         }
@@ -201,9 +207,14 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     times.sort_by(f64::total_cmp);
     let median = times[times.len() / 2];
     let rss = peak_rss_mb();
+    // What the device's allocator holds after the runs: its high-water mark, as it keeps
+    // freed pages for reuse (`None` on the CPU backends, which do not report it).
+    let device_mb = device
+        .memory_pool_usage()
+        .map(|u| u.bytes_reserved as f64 / (1024.0 * 1024.0));
     let kind = kind.name();
     println!(
-        "| {kind} | {} x {} | batch {} | {backend} | {} threads | median {median:.0} ms (min {:.0}, max {:.0}, {} runs) | peak RSS {} MB |",
+        "| {kind} | {} x {} | batch {} | {backend} | {} threads | median {median:.0} ms (min {:.0}, max {:.0}, {} runs) | peak RSS {} MB | device memory {} |",
         c.height,
         c.width,
         c.batch,
@@ -211,13 +222,14 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
         times[0],
         times[times.len() - 1],
         times.len(),
-        rss.map_or("?".into(), |r| format!("{r:.0}"))
+        rss.map_or("?".into(), |r| format!("{r:.0}")),
+        device_mb.map_or("-".into(), |m| format!("{m:.0} MB"))
     );
     if let Some(path) = c.json {
         let json = serde_json::json!({
             "kind": kind, "height": c.height, "width": c.width, "batch": c.batch,
             "backend": backend.name(), "threads": threads, "median_ms": median,
-            "times_ms": times, "peak_rss_mb": rss,
+            "times_ms": times, "peak_rss_mb": rss, "device_reserved_mb": device_mb,
         });
         write_output(&path, &format!("{json}\n"))?;
     }

@@ -104,6 +104,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
+    env_logger::init();
     match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -1,9 +1,9 @@
 //! EDNet: encoder, combined volume, aggregation, decoder, residual refinement.
 
 use burn::module::Module;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
+use ednet_backend::device::initialisation_device;
+use ednet_backend::ops::bilinear_resize;
 
 use crate::blocks::conv::{ConvLeaky, UpConv, iconv};
 use crate::blocks::cost_volume::{SqueezedConcatenation, correlation_volume};
@@ -139,15 +139,11 @@ pub struct Decoded {
     pub iconv0: Tensor<4>,
 }
 
-/// Bilinear x2 upsampling with `align_corners = false`; values are not rescaled.
+/// Bilinear x2 upsampling with `align_corners = false`; values are not rescaled. Written as
+/// matrix products ([`bilinear_resize`]) so that it has a backward on every backend.
 pub fn upsample2(t: Tensor<4>) -> Tensor<4> {
     let [_, _, h, w] = t.dims();
-    interpolate(
-        t,
-        InterpolateOptions::new(InterpolateMode::Bilinear)
-            .with_align_corners(false)
-            .with_output_size([2 * h, 2 * w]),
-    )
+    bilinear_resize(t, [2 * h, 2 * w])
 }
 
 impl EdNet {
@@ -210,14 +206,23 @@ impl EdNet {
         }
     }
 
-    /// A network initialised from `seed`: the same seed gives the same weights on the same
-    /// backend. Parameters are materialised in module order right away, so the values do not
-    /// depend on what the caller does first, and their ids are path-derived
+    /// A network initialised from `seed`: the same seed gives the same weights on every
+    /// device, because they are drawn on the CPU ([`initialisation_device`]) and then moved
+    /// to `device`. Parameters are materialised in module order right away, so the values do
+    /// not depend on what the caller does first, and their ids are path-derived
     /// ([`EdNet::with_stable_param_ids`]).
     pub fn new_seeded(config: &EdNetConfig, device: &Device, seed: u64) -> Self {
-        device.seed(seed);
-        let model = Self::new(config, device);
+        // Another device than the CPU one draws there and moves the weights over.
+        let cpu = initialisation_device().filter(|cpu| cpu != device);
+        let draw_on = cpu.clone().unwrap_or_else(|| device.clone());
+        draw_on.seed(seed);
+        let model = Self::new(config, &draw_on);
         model.visit(&mut Materialise);
+        let model = if cpu.is_some() {
+            model.fork(device)
+        } else {
+            model
+        };
         model.with_stable_param_ids()
     }
 

@@ -6,9 +6,8 @@
 //! averaged over them, weighted, and summed over scales. Upsampling the prediction rather
 //! than downsampling the ground truth keeps sparse KITTI holes out of the comparison.
 
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor, TensorData};
+use ednet_backend::ops::bilinear_resize;
 use ednet_data::transforms::is_valid_disparity;
 
 /// Loss weights of the four outputs (full, 1/2, 1/4, 1/8).
@@ -63,18 +62,10 @@ pub fn masked_smooth_l1(prediction: Tensor<4>, target: &MaskedTarget) -> Tensor<
         .div_scalar(target.valid.max(1) as f64)
 }
 
-/// Bilinear upsampling to `[h, w]` with `align_corners = false`; values unchanged.
-pub fn upsample_to(t: Tensor<4>, [h, w]: [usize; 2]) -> Tensor<4> {
-    let [_, _, th, tw] = t.dims();
-    if (th, tw) == (h, w) {
-        return t;
-    }
-    interpolate(
-        t,
-        InterpolateOptions::new(InterpolateMode::Bilinear)
-            .with_align_corners(false)
-            .with_output_size([h, w]),
-    )
+/// Bilinear upsampling to `[h, w]` with `align_corners = false`; values unchanged (matrix
+/// products, differentiable on every backend: [`bilinear_resize`]).
+pub fn upsample_to(t: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
+    bilinear_resize(t, size)
 }
 
 /// The weighted sum over scales of the masked smooth-L1 of each upsampled prediction.

@@ -13,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
-use ednet_backend::device::training_devices;
+use ednet_backend::device::{panic_message, training_devices};
 use ednet_data::fs::write_file_atomically;
 use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::sample::StereoSample;
@@ -330,15 +330,39 @@ impl Run {
                 .model
                 .take()
                 .expect("the model is in place between steps");
-            let (next, loss) = train_step_parallel(
-                model,
-                &mut self.optimizer,
-                &batch,
-                self.config.train.loss_weights,
-                self.config.model.max_disp as f32,
-                lr,
-                &self.devices,
-            );
+            // A GPU that runs out of memory or is lost panics inside Burn: turn that into an
+            // error naming the backend, the size and what to try (latest is intact).
+            let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                train_step_parallel(
+                    model,
+                    &mut self.optimizer,
+                    &batch,
+                    self.config.train.loss_weights,
+                    self.config.model.max_disp as f32,
+                    lr,
+                    &self.devices,
+                )
+            }));
+            let (next, loss) = match step {
+                Ok(outcome) => outcome,
+                Err(payload) => {
+                    self.progress.finish();
+                    let t = &self.config.train;
+                    bail!(
+                        "step {} (epoch {epoch}) failed on backend {} with batch {} x {} x {}: \
+                         {}. If the device ran out of memory, try a smaller train.crop or \
+                         train.batch_size (or more train.devices); --resume continues from \
+                         the last checkpoint",
+                        self.state.step + 1,
+                        t.backend,
+                        batch.len(),
+                        batch.height,
+                        batch.width,
+                        panic_message(payload.as_ref())
+                            .unwrap_or_else(|| "the backend panicked".into()),
+                    );
+                }
+            };
             self.model = Some(next);
             let loss = match loss {
                 Ok(loss) => loss,

@@ -106,3 +106,44 @@ fn sigkill_while_writing_a_checkpoint_keeps_the_previous_one() {
     assert!(state.step >= 1, "{state:?}");
     resume_to_the_end(dir.path());
 }
+
+/// `--backend` and `--threads` are typed and recorded in the run's configuration: a run
+/// stopped at its first step has `train.threads = 1` in its `config.toml`, and an unknown
+/// backend is refused before anything is written.
+#[test]
+fn backend_and_threads_arguments_reach_the_recorded_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .arg("--config")
+        .arg(smoke_config())
+        .arg("--out")
+        .arg(dir.path().join("bad"))
+        .args(["--backend", "tpu"])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown backend"));
+    assert!(!dir.path().join("bad").exists());
+
+    let run_dir = dir.path().join("run");
+    let o = Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .arg("--config")
+        .arg(smoke_config())
+        .arg("--out")
+        .arg(&run_dir)
+        .args(["--backend", "flex", "--threads", "1", "--progress", "quiet"])
+        .args([
+            "--set=train.max_steps=1",
+            "--set=train.crop=[64, 64]",
+            "--set=validation.at_start=false",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let recorded: toml::Table = std::fs::read_to_string(run_dir.join("config.toml"))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(recorded["train"]["threads"].as_integer(), Some(1));
+    assert_eq!(recorded["train"]["backend"].as_str(), Some("flex"));
+}

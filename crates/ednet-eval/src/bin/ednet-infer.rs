@@ -53,6 +53,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
+    env_logger::init();
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -2,6 +2,7 @@
 
 use burn::tensor::ops::{GridSampleOptions, GridSamplePaddingMode, InterpolateMode};
 use burn::tensor::{Tensor, TensorData};
+use ednet_backend::ops::stack_last;
 
 /// `out[n, c, y, x] = right[n, c, y, x - disp[n, 0, y, x]]`, linearly interpolated along `x`,
 /// with border padding and pixel-exact coordinates (PyTorch `grid_sample` with
@@ -26,8 +27,9 @@ pub fn warp_right_to_left(right: Tensor<4>, disp: Tensor<4>) -> Tensor<4> {
         Tensor::<4>::from_data(TensorData::new(ys, [1, 1, h, 1]), &device).expand([n, 1, h, w]);
     let scale = if w > 1 { 2.0 / (w - 1) as f64 } else { 0.0 };
     let grid_x = base_x - disp.mul_scalar(scale);
-    // [N, 2, H, W] -> [N, H, W, 2] with (x, y) in the last axis.
-    let grid = Tensor::cat(vec![grid_x, grid_y], 1).permute([0, 2, 3, 1]);
+    // [N, H, W, 2] with (x, y) in the last axis, built contiguous: CubeCL's grid sampling
+    // reads a permuted grid as if it were contiguous.
+    let grid = stack_last(vec![grid_x.squeeze_dim(1), grid_y.squeeze_dim(1)]);
     let options = GridSampleOptions::new(InterpolateMode::Bilinear)
         .with_padding_mode(GridSamplePaddingMode::Border)
         .with_align_corners(true);

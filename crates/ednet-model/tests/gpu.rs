@@ -1,0 +1,103 @@
+//! The network on a GPU backend (wgpu) against burn-flex: the same weights and input give
+//! the same outputs, at every scale, for every variant; seeded initialisation is the same
+//! network on every backend; the warp reads its grid correctly. Runs when the crate is built
+//! with `--features wgpu` and a Vulkan device exists (lavapipe in CI); says why it skipped
+//! otherwise.
+
+use burn::module::Module;
+use burn::tensor::{Device, Distribution, Tensor};
+use ednet_backend::testing::gpu_or_skip;
+use ednet_model::blocks::warp::warp_right_to_left;
+use ednet_model::{EdNet, EdNetConfig, Variant};
+
+fn gpu() -> Option<Device> {
+    gpu_or_skip(false)
+}
+
+/// Network initialisation seeds the global generator: one network at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+    let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+    (diff / norm.max(1e-30)).sqrt()
+}
+
+fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
+    let cpu = Device::flex();
+    cpu.seed(seed);
+    Tensor::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &cpu)
+}
+
+#[test]
+fn every_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cpu = Device::flex();
+    for (variant, (h, w)) in Variant::ALL
+        .into_iter()
+        .map(|v| (v, (64, 128)))
+        .chain([(Variant::F, (128, 256))])
+    {
+        let started = std::time::Instant::now();
+        let model = EdNet::new_seeded(&EdNetConfig::with_variant(variant), &cpu, 11);
+        let on_gpu = model.clone().fork(&gpu);
+        let (left, right) = (input(h, w, 1), input(h, w, 2));
+        let expected = model.forward_multiscale(left.clone(), right.clone());
+        let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
+        for (scale, (a, b)) in got
+            .into_vec()
+            .into_iter()
+            .zip(expected.into_vec())
+            .enumerate()
+        {
+            let error = relative_l2(&values(a), &values(b));
+            assert!(
+                error < 1e-4,
+                "{} at {h} x {w}, output {scale}: relative L2 {error:e}",
+                variant.name()
+            );
+        }
+        eprintln!(
+            "{} at {h} x {w}: {:.1} s",
+            variant.name(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+}
+
+#[test]
+fn a_seed_is_one_network_on_every_backend() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let config = EdNetConfig::default();
+    let on_cpu = EdNet::new_seeded(&config, &Device::flex(), 5);
+    let on_gpu = EdNet::new_seeded(&config, &gpu, 5);
+    let weight = |m: &EdNet| values(m.conv6_1.conv2.weight.val());
+    assert_eq!(weight(&on_gpu), weight(&on_cpu));
+    let head = |m: &EdNet| values(m.disp3.weight.val());
+    assert_eq!(head(&on_gpu), head(&on_cpu));
+}
+
+/// The warp builds its sampling grid contiguous: CubeCL's grid sampling ignores the strides
+/// of a permuted grid (relative error ~1 without the fix).
+#[test]
+fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
+    let Some(gpu) = gpu() else { return };
+    let cpu = Device::flex();
+    cpu.seed(3);
+    let right = Tensor::<4>::random([2, 3, 12, 20], Distribution::Default, &cpu);
+    let disp = Tensor::<4>::random([2, 1, 12, 20], Distribution::Uniform(0.0, 6.0), &cpu);
+    let expected = values(warp_right_to_left(right.clone(), disp.clone()));
+    let got = values(warp_right_to_left(
+        right.to_device(&gpu),
+        disp.to_device(&gpu),
+    ));
+    let error = relative_l2(&got, &expected);
+    assert!(error < 1e-5, "relative L2 {error:e}");
+}

@@ -1,0 +1,295 @@
+//! Training on a GPU backend (wgpu) against burn-flex: one step's loss, every parameter's
+//! gradient and the parameters after Adam; data-parallel steps on two device handles; and
+//! `ednet-train --backend wgpu` end to end (steps, a resume, evaluation and inference of its
+//! checkpoint). Runs when built with `--features wgpu` and a Vulkan device exists (lavapipe in
+//! CI); says why it skipped otherwise.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+
+use burn::module::{Module, ModuleVisitor, Param, ParamId};
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor};
+use ednet_backend::testing::{gpu_backend_under_test, gpu_or_skip};
+use ednet_data::dataset::{DatasetSpec, Pass, Split};
+use ednet_data::loader::Batch;
+use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
+use ednet_eval::inference::predict_pair;
+use ednet_model::weights::load_weights;
+use ednet_model::{EdNet, EdNetConfig};
+use ednet_train::loss::{MaskedTarget, SCENEFLOW_WEIGHTS, multiscale_loss};
+use ednet_train::optim::adam;
+use ednet_train::step::{batch_views, data_parallel_gradients, train_step};
+
+fn gpu() -> Option<Device> {
+    gpu_or_skip(true)
+}
+
+/// Network initialisation seeds the global generator: one network at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+    let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+    (diff / norm.max(1e-30)).sqrt()
+}
+
+/// Every float parameter of a module by id, as values.
+struct Collect<'a> {
+    grads: Option<&'a GradientsParams>,
+    out: BTreeMap<ParamId, Vec<f32>>,
+}
+
+impl ModuleVisitor for Collect<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let tensor = match self.grads {
+            Some(grads) => match grads.get::<D>(param.id) {
+                Some(g) => g,
+                None => return,
+            },
+            None => param.val(),
+        };
+        self.out.insert(param.id, values(tensor));
+    }
+}
+
+fn parameters(model: &EdNet, grads: Option<&GradientsParams>) -> BTreeMap<ParamId, Vec<f32>> {
+    let mut collect = Collect {
+        grads,
+        out: BTreeMap::new(),
+    };
+    model.visit(&mut collect);
+    collect.out
+}
+
+/// The loss and gradients of `batch` on `model` at `device`.
+fn loss_and_grads(model: &EdNet, batch: &Batch, device: &Device) -> (f64, GradientsParams) {
+    let gt = batch.disparity.as_ref().unwrap();
+    let target = MaskedTarget::new(gt, [batch.len(), batch.height, batch.width], 192.0, device);
+    let (left, right) = batch_views(batch, device);
+    let out = model.forward_multiscale(left, right);
+    let loss = multiscale_loss(
+        [out.full, out.half, out.quarter, out.eighth],
+        &target,
+        SCENEFLOW_WEIGHTS,
+    );
+    let value = f64::from(loss.clone().into_scalar::<f32>());
+    (value, GradientsParams::from_grads(loss.backward(), model))
+}
+
+fn assert_all_close(
+    what: &str,
+    got: &BTreeMap<ParamId, Vec<f32>>,
+    expected: &BTreeMap<ParamId, Vec<f32>>,
+    tolerance: f64,
+) {
+    assert_eq!(got.len(), expected.len(), "{what}: tensor count");
+    for (id, b) in expected {
+        let a = got
+            .get(id)
+            .unwrap_or_else(|| panic!("{what}: {id} missing"));
+        let error = relative_l2(a, b);
+        assert!(error < tolerance, "{what} {id}: relative L2 {error:e}");
+    }
+}
+
+/// One step from the same weights on the same batch: the loss, every gradient (relative L2
+/// per tensor < 1e-3) and the parameters after Adam agree. Without the matrix-form bilinear
+/// resize this panicked in the backward pass (no bilinear interpolate backward on CubeCL).
+#[test]
+fn a_training_step_on_the_gpu_equals_the_cpu_step() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cpu = Device::flex().autodiff();
+    let batch = common::tiny_batch(2, (64, 128), 1);
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
+    let on_gpu = model.clone().fork(&gpu);
+
+    let (cpu_loss, cpu_grads) = loss_and_grads(&model, &batch, &cpu);
+    let (gpu_loss, gpu_grads) = loss_and_grads(&on_gpu, &batch, &gpu);
+    assert!(
+        (cpu_loss - gpu_loss).abs() <= 1e-4 * cpu_loss,
+        "{cpu_loss} vs {gpu_loss}"
+    );
+    assert_all_close(
+        "gradient",
+        &parameters(&on_gpu, Some(&gpu_grads)),
+        &parameters(&model, Some(&cpu_grads)),
+        1e-3,
+    );
+
+    let (mut cpu_adam, mut gpu_adam) = (adam(0.9, 0.999), adam(0.9, 0.999));
+    let (after_cpu, a) = train_step(
+        model,
+        &mut cpu_adam,
+        &batch,
+        SCENEFLOW_WEIGHTS,
+        192.0,
+        1e-3,
+        &cpu,
+    );
+    let (after_gpu, b) = train_step(
+        on_gpu,
+        &mut gpu_adam,
+        &batch,
+        SCENEFLOW_WEIGHTS,
+        192.0,
+        1e-3,
+        &gpu,
+    );
+    let (a, b) = (a.unwrap(), b.unwrap());
+    assert!((a - b).abs() <= 1e-4 * a, "{a} vs {b}");
+    assert_all_close(
+        "parameter after Adam",
+        &parameters(&after_gpu, None),
+        &parameters(&after_cpu, None),
+        1e-4,
+    );
+}
+
+/// `train.devices = 2` on the GPU backend (two handles of one device): the split loss and
+/// gradients are the whole batch's.
+#[test]
+fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let one = common::tiny_batch(1, (128, 256), 2);
+    let twice = |v: &Vec<f32>| [v.clone(), v.clone()].concat();
+    let batch = Batch {
+        index: 0,
+        names: vec![one.names[0].clone(), one.names[0].clone()],
+        height: one.height,
+        width: one.width,
+        left: twice(&one.left),
+        right: twice(&one.right),
+        disparity: one.disparity.as_ref().map(twice),
+    };
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &Device::flex(), 3).fork(&gpu);
+    let (whole, single) = loss_and_grads(&model, &batch, &gpu);
+    let (split, mut summed) = data_parallel_gradients(
+        &model,
+        &batch,
+        SCENEFLOW_WEIGHTS,
+        192.0,
+        &[gpu.clone(), gpu.clone()],
+    )
+    .unwrap();
+    assert!((whole - split).abs() <= 1e-4 * whole, "{whole} vs {split}");
+    // As on the CPU (tests/parallel.rs): rounding is amplified through the 1/64 batch norms.
+    for (name, id) in [
+        ("conv1", model.conv1.conv.weight.id),
+        ("iconv0", model.iconv0.weight.id),
+        ("disp3", model.disp3.weight.id),
+    ] {
+        let a = values(single.get::<4>(id).unwrap());
+        let (b, _) = summed.remove::<4>(id).unwrap();
+        let error = relative_l2(&values(b), &a);
+        assert!(error < 0.05, "{name}: relative L2 {error}");
+    }
+}
+
+fn train_cli(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .args(args)
+        .output()
+        .expect("ednet-train runs")
+}
+
+/// `ednet-train --backend wgpu` on the smoke config for two steps, resumed for two more;
+/// its checkpoint evaluated and run on a pair on the GPU agree with the CPU.
+#[test]
+fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
+    let Some(gpu) = gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
+    let common_args = [
+        "--set=train.crop=[64, 128]",
+        "--set=validation.at_start=false",
+        "--set=validation.every_epochs=0",
+        "--progress",
+        "quiet",
+    ];
+    let first = train_cli(
+        &[
+            &[
+                "--config",
+                config.to_str().unwrap(),
+                "--out",
+                run.to_str().unwrap(),
+                "--backend",
+                gpu_backend_under_test().name(),
+                "--set=train.max_steps=2",
+            ][..],
+            &common_args[..],
+        ]
+        .concat(),
+    );
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let resumed = train_cli(
+        &[
+            &["--resume", run.to_str().unwrap(), "--set=train.max_steps=4"][..],
+            &common_args[..],
+        ]
+        .concat(),
+    );
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    let steps: Vec<serde_json::Value> = metrics
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .filter(|v: &serde_json::Value| v.get("step").is_some())
+        .collect();
+    assert_eq!(steps.len(), 4, "{metrics}");
+    assert!(
+        steps
+            .iter()
+            .all(|s| s["loss"].as_f64().unwrap().is_finite())
+    );
+
+    // The checkpoint on the GPU and on the CPU: the same evaluation and the same prediction.
+    let checkpoint = run.join("checkpoints/latest");
+    let plain_gpu = gpu.clone().inner();
+    let cpu = Device::flex();
+    let load = |device: &Device| {
+        load_weights(EdNet::new(&EdNetConfig::default(), device), &checkpoint).unwrap()
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/tiny-sceneflow");
+    let samples = DatasetSpec::Sceneflow {
+        root,
+        pass: Pass::Final,
+        exclude: None,
+    }
+    .index(Split::Val)
+    .unwrap();
+    let options = ModelEvalOptions {
+        max_disp: 192.0,
+        visualize: None,
+    };
+    let on_gpu = evaluate_model(&load(&plain_gpu), &samples, &plain_gpu, &options, |_| {}).unwrap();
+    let on_cpu = evaluate_model(&load(&cpu), &samples, &cpu, &options, |_| {}).unwrap();
+    let (a, b) = (on_gpu.pooled.epe.unwrap(), on_cpu.pooled.epe.unwrap());
+    assert!((a - b).abs() <= 1e-3 * b.max(1.0), "EPE {a} vs {b}");
+    let left = ednet_data::image_io::read_rgb(&samples[0].left).unwrap();
+    let right = ednet_data::image_io::read_rgb(&samples[0].right).unwrap();
+    let p = predict_pair(&load(&plain_gpu), &left, &right, &plain_gpu).unwrap();
+    let q = predict_pair(&load(&cpu), &left, &right, &cpu).unwrap();
+    let error = relative_l2(&p.data, &q.data);
+    assert!(error < 1e-4, "prediction relative L2 {error:e}");
+}
