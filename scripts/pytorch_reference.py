@@ -11,7 +11,11 @@ runs it in eval mode on a seeded random normalised stereo pair, and writes:
   OUT/io.safetensors         left, right (N x 3 x H x W) and pr0..pr3 (eval-mode outputs)
 
 With --block residual it writes a fixture for one residual module (scale 1, 32 feature
-channels) instead: OUT/residual_weights.safetensors and OUT/residual_io.safetensors.
+channels) instead: OUT/residual_weights.safetensors and OUT/residual_io.safetensors (with
+--res-type normal, the authors' normal module of EDNet-NA: OUT/normal_residual_*.safetensors).
+
+With --keys it writes OUT/pytorch-keys-ednet-<variant>.txt (one "key shape" line per
+state-dict entry, in state-dict order) for every variant and nothing else.
 
 Usage: python3 scripts/pytorch_reference.py --out DIR [--variant F] [--height 64 --width 128]
 Needs torch and safetensors (pip install torch safetensors).
@@ -111,15 +115,22 @@ class Attention(nn.Module):
 
 
 class ResSubmodule(nn.Module):
+    """attention=True: Section III-C. attention=False: the public code's 'normal' module
+    (input order left, right, d, error, feature; c1 and c2 2P wide)."""
+
     def __init__(self, scale, feature_channels, attention=True, error_map=True):
         super().__init__()
         self.scale = scale
         self.error_map = error_map
         cin = feature_channels + 10
         p = 32
-        self.attention = Attention() if attention else None
-        self.conv1 = conv_bn(cin, p, 3, 2)
-        self.conv2 = conv_bn(p, 2 * p, 3, 1)
+        first = p if attention else 2 * p
+        if attention:
+            self.attention = Attention()
+        else:
+            self.attention = None
+        self.conv1 = conv_bn(cin, first, 3, 2)
+        self.conv2 = conv_bn(first, 2 * p, 3, 1)
         self.conv3 = conv_bn(2 * p, 4 * p, 3, 2)
         self.conv4 = conv_bn(4 * p, 4 * p, 3, 1)
         self.conv5 = convt_bn(4 * p, 2 * p)
@@ -135,10 +146,11 @@ class ResSubmodule(nn.Module):
             right = F.avg_pool2d(right, f, f)
         d = up / f
         error = warp(right, d) - left if self.error_map else torch.zeros_like(left)
-        query = torch.cat([left, right, error, d], 1)
-        x = torch.cat([feature, query], 1)
         if self.attention is not None:
-            x = x * self.attention(query)
+            query = torch.cat([left, right, error, d], 1)
+            x = torch.cat([feature, query], 1) * self.attention(query)
+        else:
+            x = torch.cat([left, right, d, error, feature], 1)
         c1 = F.relu(self.conv1(x))
         c2 = F.relu(self.conv2(c1))
         c3 = F.relu(self.conv3(c2))
@@ -199,12 +211,16 @@ class EDNet(nn.Module):
             self.res_submodule_2 = ResSubmodule(2, 64, attention)
             self.res_submodule_1 = ResSubmodule(1, 32, attention)
             self.res_submodule_0 = ResSubmodule(0, 32, attention)
+        else:  # direct disparity heads, like disp3
+            self.disp2 = nn.Conv2d(64, 1, 3, 1, 1, bias=False)
+            self.disp1 = nn.Conv2d(32, 1, 3, 1, 1, bias=False)
+            self.disp0 = nn.Conv2d(32, 1, 3, 1, 1, bias=False)
 
-    def refine(self, module, coarse, left, right, feature):
-        up = F.interpolate(coarse, scale_factor=2, mode="bilinear", align_corners=False)
+    def refine(self, scale, coarse, left, right, feature):
         if not self.residual:
-            return F.relu(up)
-        return F.relu(up + module(left, right, up, feature))
+            return F.relu(getattr(self, f"disp{scale}")(feature))
+        up = F.interpolate(coarse, scale_factor=2, mode="bilinear", align_corners=False)
+        return F.relu(up + getattr(self, f"res_submodule_{scale}")(left, right, up, feature))
 
     def forward(self, left, right):
         l1 = self.conv1(left)
@@ -228,9 +244,9 @@ class EDNet(nn.Module):
         i2 = self.iconv2(torch.cat([self.upconv2(i3), l2], 1))
         i1 = self.iconv1(torch.cat([self.upconv1(i2), l1], 1))
         i0 = self.iconv0(torch.cat([self.upconv0(i1), left], 1))
-        pr2 = self.refine(getattr(self, "res_submodule_2", None), pr3, left, right, i2)
-        pr1 = self.refine(getattr(self, "res_submodule_1", None), pr2, left, right, i1)
-        pr0 = self.refine(getattr(self, "res_submodule_0", None), pr1, left, right, i0)
+        pr2 = self.refine(2, pr3, left, right, i2)
+        pr1 = self.refine(1, pr2, left, right, i1)
+        pr0 = self.refine(0, pr1, left, right, i0)
         return pr0, pr1, pr2, pr3
 
 
@@ -262,6 +278,8 @@ def main():
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--block", choices=["network", "residual"], default="network")
+    ap.add_argument("--res-type", choices=["attention", "normal"], default="attention")
+    ap.add_argument("--keys", action="store_true", help="write the state-dict keys of every variant")
     ap.add_argument("--verify-export", action="store_true",
                     help="load OUT/exported.safetensors (written by the Rust test) strictly and compare outputs")
     args = ap.parse_args()
@@ -277,11 +295,21 @@ def main():
         assert err < 1e-6
         return
     os.makedirs(args.out, exist_ok=True)
+    if args.keys:
+        for variant in VARIANTS:
+            state = EDNet(variant).state_dict()
+            lines = [f"{k} {'x'.join(map(str, v.shape)) or 'scalar'}" for k, v in state.items()]
+            n = sum(p.numel() for p in EDNet(variant).parameters())
+            with open(os.path.join(args.out, f"pytorch-keys-ednet-{variant.lower()}.txt"), "w") as f:
+                f.write("\n".join(lines) + "\n")
+            print(f"EDNet-{variant}: {n} parameters, {len(state)} keys")
+        return
     torch.set_num_threads(2)
     gen = torch.Generator().manual_seed(args.seed)
     h, w = args.height, args.width
     if args.block == "residual":
-        m = ResSubmodule(1, 32).eval()
+        normal = args.res_type == "normal"
+        m = ResSubmodule(1, 32, attention=not normal).eval()
         randomise(m, gen)
         left = torch.randn(1, 3, h, w, generator=gen)
         right = torch.randn(1, 3, h, w, generator=gen)
@@ -290,9 +318,10 @@ def main():
         with torch.no_grad():
             out = m(left, right, up, feature)
         state = {k: v.contiguous() for k, v in m.state_dict().items()}
-        save_file(state, os.path.join(args.out, "residual_weights.safetensors"))
+        prefix = "normal_residual" if normal else "residual"
+        save_file(state, os.path.join(args.out, f"{prefix}_weights.safetensors"))
         save_file({"left": left, "right": right, "up": up, "feature": feature, "residual": out.contiguous()},
-                  os.path.join(args.out, "residual_io.safetensors"))
+                  os.path.join(args.out, f"{prefix}_io.safetensors"))
         print("residual fixture written to", args.out)
         return
     m = EDNet(args.variant).eval()

@@ -14,7 +14,7 @@ pub enum Variant {
     /// Both volumes, no residual module.
     #[serde(rename = "NR")]
     Nr,
-    /// Both volumes, residual module without attention.
+    /// Both volumes, the authors' normal residual module (no attention).
     #[serde(rename = "NA")]
     Na,
     /// Correlation only, residual module with attention.
@@ -67,9 +67,16 @@ impl Variant {
         matches!(self, Variant::Na | Variant::Ns | Variant::F)
     }
 
-    /// Whether the residual modules use spatial attention.
+    /// Whether the residual modules use spatial attention (else they are the normal module,
+    /// or there are none).
     pub fn attention(self) -> bool {
         matches!(self, Variant::Ns | Variant::F)
+    }
+
+    /// Whether each finer scale has a direct disparity head (`disp2`, `disp1`, `disp0`):
+    /// the variants without residual modules.
+    pub fn direct_heads(self) -> bool {
+        !self.residual()
     }
 }
 

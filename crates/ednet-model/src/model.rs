@@ -9,7 +9,7 @@ use crate::blocks::conv::{ConvLeaky, UpConv, iconv};
 use crate::blocks::cost_volume::{SqueezedConcatenation, correlation_volume};
 use crate::blocks::layers::{Conv2d, ConvSpec, ConvTranspose2d, relu};
 use crate::blocks::res_block::ResBlock;
-use crate::blocks::residual::{ResidualModule, ResidualSpec};
+use crate::blocks::residual::{ResidualKind, ResidualModule, ResidualSpec};
 use crate::config::EdNetConfig;
 use crate::param_ids::{Materialise, PathDerivedIds};
 
@@ -89,6 +89,13 @@ pub struct EdNet {
     pub iconv0: ConvTranspose2d,
     /// Conv2d(128, 1, k3, no bias): the 1/8 prediction.
     pub disp3: Conv2d,
+    /// Conv2d(64, 1, k3, no bias): the direct 1/4 prediction of the variants without
+    /// residual modules (NRS, NRCo, NR).
+    pub disp2: Option<Conv2d>,
+    /// Conv2d(32, 1, k3, no bias): the direct 1/2 prediction (NRS, NRCo, NR).
+    pub disp1: Option<Conv2d>,
+    /// Conv2d(32, 1, k3, no bias): the direct full-resolution prediction (NRS, NRCo, NR).
+    pub disp0: Option<Conv2d>,
     /// Residual module at 1/4.
     pub res_submodule_2: Option<ResidualModule>,
     /// Residual module at 1/2.
@@ -161,11 +168,19 @@ impl EdNet {
                 ResidualSpec {
                     scale,
                     feature_channels,
-                    attention: v.attention(),
+                    kind: if v.attention() {
+                        ResidualKind::Attention
+                    } else {
+                        ResidualKind::Normal
+                    },
                     error_map: config.error_maps_at.contains(&scale),
                 }
                 .init(device)
             })
+        };
+        let head = |channels: usize| {
+            v.direct_heads()
+                .then(|| ConvSpec::new(channels, 1, 3).without_bias().init(device))
         };
         EdNet {
             conv1: ConvLeaky::new(3, 64, 7, 2, device),
@@ -198,6 +213,9 @@ impl EdNet {
             iconv1: iconv(96, 32, device),
             iconv0: iconv(19, 32, device),
             disp3: ConvSpec::new(128, 1, 3).without_bias().init(device),
+            disp2: head(64),
+            disp1: head(32),
+            disp0: head(32),
             res_submodule_2: residual(2, 64),
             res_submodule_1: residual(1, 32),
             res_submodule_0: residual(0, 32),
@@ -306,21 +324,38 @@ impl EdNet {
         }
     }
 
-    /// Stage 5, residual refinement, coarse to fine: each scale upsamples the coarser
-    /// prediction and adds its residual module's output (or only upsamples, in the variants
-    /// without residual modules).
+    /// Stage 5, the three finer predictions, coarse to fine: each scale upsamples the
+    /// coarser prediction and adds its residual module's output, or, in the variants without
+    /// residual modules, predicts directly from its decoder feature (`disp2..0`).
     pub fn refinement(&self, decoded: Decoded, left: &Tensor<4>, right: &Tensor<4>) -> MultiScale {
         let d = decoded;
-        let refine = |module: &Option<ResidualModule>, coarse: Tensor<4>, feature: Tensor<4>| {
-            let up = upsample2(coarse);
-            match module {
-                Some(m) => relu(up.clone() + m.forward(left.clone(), right.clone(), up, feature)),
-                None => relu(up),
+        let refine = |module: &Option<ResidualModule>,
+                      head: &Option<Conv2d>,
+                      coarse: Tensor<4>,
+                      feature: Tensor<4>| {
+            match (module, head) {
+                (Some(m), _) => {
+                    let up = upsample2(coarse);
+                    relu(up.clone() + m.forward(left.clone(), right.clone(), up, feature))
+                }
+                (None, Some(head)) => relu(head.forward(feature)),
+                // Only a network assembled by hand has neither: upsample the coarser map.
+                (None, None) => relu(upsample2(coarse)),
             }
         };
-        let quarter = refine(&self.res_submodule_2, d.eighth.clone(), d.iconv2);
-        let half = refine(&self.res_submodule_1, quarter.clone(), d.iconv1);
-        let full = refine(&self.res_submodule_0, half.clone(), d.iconv0);
+        let quarter = refine(
+            &self.res_submodule_2,
+            &self.disp2,
+            d.eighth.clone(),
+            d.iconv2,
+        );
+        let half = refine(
+            &self.res_submodule_1,
+            &self.disp1,
+            quarter.clone(),
+            d.iconv1,
+        );
+        let full = refine(&self.res_submodule_0, &self.disp0, half.clone(), d.iconv0);
         MultiScale {
             full,
             half,

@@ -229,12 +229,12 @@ fn batch_norm_normalises_with_batch_statistics_and_tracks_the_unbiased_variance(
 
 #[test]
 fn the_error_map_switch_zeroes_only_the_photometric_error() {
-    use ednet_model::blocks::residual::{ResidualModule, ResidualSpec};
+    use ednet_model::blocks::residual::{ResidualKind, ResidualModule, ResidualSpec};
     let device = Device::flex();
     let with_error = ResidualSpec {
         scale: 1,
         feature_channels: 8,
-        attention: true,
+        kind: ResidualKind::Attention,
         error_map: true,
     }
     .init(&device);

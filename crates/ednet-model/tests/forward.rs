@@ -48,53 +48,90 @@ fn every_variant_has_the_right_output_shapes_at_320x640_and_384x1280() {
     }
 }
 
-/// Counts float parameters with a finite gradient, and those without one.
-struct GradientCheck<'a> {
-    grads: &'a burn::tensor::Gradients,
-    finite: usize,
-    missing: Vec<usize>,
-    non_finite: usize,
-    index: usize,
+mod common;
+
+/// Sorts float parameters by module path into those with a finite gradient, a non-finite
+/// one and none.
+#[derive(Default)]
+struct GradientCheck {
+    path: Vec<String>,
+    finite: Vec<String>,
+    non_finite: Vec<String>,
+    missing: Vec<String>,
 }
 
-impl ModuleVisitor for GradientCheck<'_> {
+impl GradientCheck {
+    fn of(model: &EdNet, grads: &burn::tensor::Gradients) -> Self {
+        let mut check = Visit {
+            grads,
+            result: GradientCheck::default(),
+        };
+        model.visit(&mut check);
+        check.result
+    }
+}
+
+struct Visit<'a> {
+    grads: &'a burn::tensor::Gradients,
+    result: GradientCheck,
+}
+
+impl ModuleVisitor for Visit<'_> {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.result.path.push(name.to_string());
+    }
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.result.path.pop();
+    }
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.index += 1;
+        let path = self.result.path.join(".");
         match param.val().grad(self.grads) {
             Some(g) => {
                 let values = g.into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
                 if values.iter().all(|v| v.is_finite()) {
-                    self.finite += 1;
+                    self.result.finite.push(path);
                 } else {
-                    self.non_finite += 1;
+                    self.result.non_finite.push(path);
                 }
             }
-            None => self.missing.push(self.index),
+            None => self.result.missing.push(path),
         }
     }
 }
 
 #[test]
-fn the_training_forward_gives_every_parameter_a_finite_gradient() {
+fn every_variants_training_forward_gives_every_parameter_a_finite_gradient() {
     let device = Device::flex().autodiff();
-    let model = EdNet::new(&EdNetConfig::default(), &device);
-    let out = model.forward_multiscale(input(64, 128, 3, &device), input(64, 128, 4, &device));
-    let loss = out.full.mean() + out.half.mean() + out.quarter.mean() + out.eighth.mean();
-    let grads = loss.backward();
-    let mut check = GradientCheck {
-        grads: &grads,
-        finite: 0,
-        missing: Vec::new(),
-        non_finite: 0,
-        index: 0,
-    };
-    model.visit(&mut check);
-    assert_eq!(check.non_finite, 0);
-    // 232 trainable tensors; the 112 BN running statistics carry no gradient.
-    assert_eq!(
-        check.finite, 232,
-        "missing gradients at visit indices {:?}",
-        check.missing
-    );
-    assert_eq!(check.missing.len(), 112);
+    for variant in Variant::ALL {
+        let model = EdNet::new(&EdNetConfig::with_variant(variant), &device);
+        let out = model.forward_multiscale(input(64, 128, 3, &device), input(64, 128, 4, &device));
+        let loss = out.full.mean() + out.half.mean() + out.quarter.mean() + out.eighth.mean();
+        let check = GradientCheck::of(&model, &loss.backward());
+        let name = variant.name();
+        assert!(
+            check.non_finite.is_empty(),
+            "{name}: {:?}",
+            check.non_finite
+        );
+        // Only the BN running statistics (visited as parameters) carry no gradient.
+        let trainable_missing: Vec<&String> = check
+            .missing
+            .iter()
+            .filter(|p| !p.ends_with("running_mean") && !p.ends_with("running_var"))
+            .collect();
+        assert!(
+            trainable_missing.is_empty(),
+            "EDNet-{name}: parameters without a gradient: {trainable_missing:?}"
+        );
+        // As many trainable tensors as the public layout has.
+        let reference = common::reference_keys(variant);
+        let trainable = reference
+            .keys()
+            .filter(|k| !common::is_running_statistic(k))
+            .count();
+        assert_eq!(check.finite.len(), trainable, "EDNet-{name}");
+        if variant == Variant::F {
+            assert_eq!(trainable, 232);
+        }
+    }
 }

@@ -23,6 +23,62 @@ fn ednet_ns_drops_the_squeezed_volume() {
     assert_eq!(ParameterSummary::of(&model).trainable, 72_986_800);
 }
 
+fn trainable(variant: Variant) -> usize {
+    ParameterSummary::of(&EdNet::new(
+        &EdNetConfig::with_variant(variant),
+        &Device::flex(),
+    ))
+    .trainable
+}
+
+#[test]
+fn every_variants_parameter_count_follows_from_ednet_f_by_hand() {
+    const F: usize = 73_223_600;
+    // The attention branch of one residual module: Conv1x1(10, 16) + BN (16 weights, 16
+    // biases), Conv3x3(16, 16) + BN, Conv1x1(16, 1).
+    let attention = 10 * 16 + 32 + 16 * 16 * 9 + 32 + 16;
+    // One attention-based residual module over C feature channels (hourglass P = 32).
+    let attention_module = |c: usize| {
+        let cin = c + 10;
+        attention
+            + cin * 32 * 9 + 64 // c1 + BN
+            + 32 * 64 * 9 + 128 // c2
+            + 64 * 128 * 9 + 256 // c3
+            + 128 * 128 * 9 + 256 // c4
+            + 128 * 64 * 9 + 128 // c5 (transposed) + BN
+            + 64 * 32 * 9 + 64 // c6
+            + cin * 32 // redir1
+            + 64 * 64 // redir2
+            + 32 // res
+    };
+    // The normal module: no attention, c1 2P wide, c2 2P -> 2P.
+    let normal_module =
+        |c: usize| attention_module(c) - attention + (c + 10) * 32 * 9 + 64 + 32 * 64 * 9;
+    let residual_modules = attention_module(64) + 2 * attention_module(32);
+    let direct_heads = 64 * 9 + 32 * 9 + 32 * 9;
+    // The squeezed concatenation: conv_compress ResBlock(256, 32), three Conv3d + two BN3d,
+    // and 24 more conv3_1 input channels (its 3x3 convolution and its 1x1 shortcut).
+    let res_block_256_32 = 256 * 32 * 9 + 32 + 64 + 32 * 32 * 9 + 32 + 64 + 256 * 32 + 32 + 64;
+    let squeezed =
+        res_block_256_32 + 64 * 32 * 27 + 64 + 32 * 32 * 27 + 64 + 32 * 27 + 24 * 256 * 10;
+    let correlation = 24 * 256 * 10;
+    let no_residual = F - residual_modules + direct_heads;
+    assert_eq!(trainable(Variant::F), F);
+    assert_eq!(trainable(Variant::Ns), F - squeezed);
+    assert_eq!(trainable(Variant::Nr), no_residual);
+    assert_eq!(trainable(Variant::Nrs), no_residual - squeezed);
+    assert_eq!(trainable(Variant::NrCo), no_residual - correlation);
+    assert_eq!(
+        trainable(Variant::Na),
+        F - residual_modules + normal_module(64) + 2 * normal_module(32)
+    );
+    // The independent PyTorch implementation's counts (scripts/pytorch_reference.py --keys).
+    assert_eq!(trainable(Variant::Nrs), 71_919_360);
+    assert_eq!(trainable(Variant::NrCo), 72_094_720);
+    assert_eq!(trainable(Variant::Nr), 72_156_160);
+    assert_eq!(trainable(Variant::Na), 73_316_960);
+}
+
 /// Collects `(path, id)` of every float parameter.
 #[derive(Default)]
 struct Ids {

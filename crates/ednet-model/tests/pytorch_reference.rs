@@ -9,13 +9,15 @@
 //! cargo test -p ednet-model --test pytorch_reference -- --ignored
 //! python3 scripts/pytorch_reference.py --out target/pytorch-fixture --verify-export
 //! ```
+//!
+//! Another variant: `--variant NA` for the script and `EDNET_PYTORCH_VARIANT=NA` for the test.
 
 use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
-use ednet_model::blocks::residual::ResidualSpec;
+use ednet_model::blocks::residual::{ResidualKind, ResidualSpec};
 use ednet_model::weights::{load_pytorch_module, load_pytorch_weights};
-use ednet_model::{EdNet, EdNetConfig};
+use ednet_model::{EdNet, EdNetConfig, Variant};
 
 fn read_io(path: &Path) -> Vec<(String, Vec<usize>, Vec<f32>)> {
     let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -70,24 +72,23 @@ fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
 }
 
-#[test]
-fn the_residual_module_agrees_with_pytorch() {
+fn check_residual_module(kind: ResidualKind, prefix: &str) {
     let device = Device::flex();
     let module = ResidualSpec {
         scale: 1,
         feature_channels: 32,
-        attention: true,
+        kind,
         error_map: true,
     }
     .init(&device);
     // The same key translation and strict checks as whole checkpoints.
     let module = load_pytorch_module(
         module,
-        &fixtures().join("residual_weights.safetensors"),
+        &fixtures().join(format!("{prefix}_weights.safetensors")),
         "res_submodule_1.",
     )
     .unwrap();
-    let io = read_io(&fixtures().join("residual_io.safetensors"));
+    let io = read_io(&fixtures().join(format!("{prefix}_io.safetensors")));
     let out = module.forward(
         get(&io, "left", &device),
         get(&io, "right", &device),
@@ -95,7 +96,19 @@ fn the_residual_module_agrees_with_pytorch() {
         get(&io, "feature", &device),
     );
     let err = relative_l2(out, get(&io, "residual", &device));
-    assert!(err < 1e-5, "relative L2 error {err}");
+    assert!(err < 1e-5, "{kind:?}: relative L2 error {err}");
+}
+
+#[test]
+fn the_residual_module_agrees_with_pytorch() {
+    check_residual_module(ResidualKind::Attention, "residual");
+}
+
+/// EDNet-NA's module: the public code's `res_submodule` with `res_type = 'normal'`, in its
+/// own key layout (`scripts/pytorch_reference.py --block residual --res-type normal`).
+#[test]
+fn the_normal_residual_module_agrees_with_pytorch() {
+    check_residual_module(ResidualKind::Normal, "normal_residual");
 }
 
 #[test]
@@ -106,11 +119,15 @@ fn the_whole_network_agrees_with_pytorch_from_pth_and_safetensors() {
         .unwrap_or_else(|_| {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/pytorch-fixture")
         });
+    // The variant the fixture was written for (`--variant`), F unless told.
+    let variant: Variant = std::env::var("EDNET_PYTORCH_VARIANT")
+        .map(|v| v.parse().unwrap())
+        .unwrap_or_default();
     let device = Device::flex();
     let io = read_io(&dir.join("io.safetensors"));
     for file in ["weights.pth", "weights.safetensors"] {
         let model = load_pytorch_weights(
-            EdNet::new(&EdNetConfig::default(), &device),
+            EdNet::new(&EdNetConfig::with_variant(variant), &device),
             &dir.join(file),
         )
         .unwrap();

@@ -1,7 +1,6 @@
 //! Key layout, export / import round trips and refusal of mismatched checkpoints.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::summary::tensors;
@@ -11,49 +10,77 @@ use ednet_model::weights::{
 };
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
-/// The public implementation's state-dict layout, as listed in the spec.
-fn reference_keys() -> BTreeMap<String, Vec<usize>> {
-    let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pytorch-keys-ednet-f.txt"),
-    )
-    .unwrap();
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            let (key, shape) = l.split_once(' ').unwrap();
-            let shape = if shape == "scalar" {
-                vec![]
-            } else {
-                shape.split('x').map(|d| d.parse().unwrap()).collect()
-            };
-            (key.to_string(), shape)
-        })
-        .collect()
+mod common;
+
+use common::reference_keys;
+
+#[test]
+fn every_variants_tensors_map_to_the_public_keys_with_their_shapes_and_back() {
+    for variant in Variant::ALL {
+        let model = EdNet::new(&EdNetConfig::with_variant(variant), &Device::flex());
+        let ours: BTreeMap<String, Vec<usize>> = tensors(&model)
+            .into_iter()
+            .map(|t| {
+                let key = burn_to_pytorch_key(&t.path);
+                assert_eq!(
+                    pytorch_to_burn_key(&key),
+                    t.path,
+                    "round trip of {}",
+                    t.path
+                );
+                (key, t.shape)
+            })
+            .collect();
+        let reference: BTreeMap<String, Vec<usize>> = reference_keys(variant)
+            .into_iter()
+            .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
+            .collect();
+        assert_eq!(ours, reference, "EDNet-{}", variant.name());
+    }
+    // The spec's own listing of EDNet-F: 400 keys, 56 of them BN num_batches_tracked.
+    let f = reference_keys(Variant::F);
+    assert_eq!(f.len(), 400);
+    assert_eq!(
+        f.keys()
+            .filter(|k| k.ends_with("num_batches_tracked"))
+            .count(),
+        56
+    );
 }
 
 #[test]
-fn every_tensor_maps_to_the_public_key_with_its_shape_and_back() {
-    let model = EdNet::new(&EdNetConfig::default(), &Device::flex());
-    let ours: BTreeMap<String, Vec<usize>> = tensors(&model)
-        .into_iter()
-        .map(|t| {
-            let key = burn_to_pytorch_key(&t.path);
-            assert_eq!(
-                pytorch_to_burn_key(&key),
-                t.path,
-                "round trip of {}",
-                t.path
-            );
-            (key, t.shape)
-        })
+fn the_variants_differ_from_ednet_f_exactly_in_their_modules() {
+    let f = reference_keys(Variant::F);
+    let keys = |v| {
+        reference_keys(v)
+            .into_keys()
+            .collect::<std::collections::BTreeSet<_>>()
+    };
+    // No-residual variants: no res_submodule_*, and the three direct heads instead.
+    for v in [Variant::Nrs, Variant::NrCo, Variant::Nr] {
+        let k = keys(v);
+        assert!(!k.iter().any(|k| k.starts_with("res_submodule")), "{v:?}");
+        for head in ["disp2.weight", "disp1.weight", "disp0.weight"] {
+            assert!(k.contains(head), "{v:?} lacks {head}");
+        }
+    }
+    // NA: EDNet-F's keys without the attention ones (its hourglass keys are the same names).
+    let na = keys(Variant::Na);
+    let f_without_attention: std::collections::BTreeSet<_> = f
+        .keys()
+        .filter(|k| !k.contains(".attention."))
+        .cloned()
         .collect();
-    let reference: BTreeMap<String, Vec<usize>> = reference_keys()
-        .into_iter()
-        .filter(|(k, _)| !k.ends_with("num_batches_tracked"))
-        .collect();
-    // 400 keys, 56 of them BN num_batches_tracked counters.
-    assert_eq!(reference.len(), 344);
-    assert_eq!(ours, reference);
+    assert_eq!(na, f_without_attention);
+    let na_shapes = reference_keys(Variant::Na);
+    assert_eq!(
+        na_shapes["res_submodule_2.conv1.0.weight"],
+        vec![64, 74, 3, 3]
+    );
+    assert_eq!(
+        na_shapes["res_submodule_0.conv2.0.weight"],
+        vec![64, 64, 3, 3]
+    );
 }
 
 fn small_input(device: &Device) -> (Tensor<4>, Tensor<4>) {
@@ -82,7 +109,7 @@ fn export_then_import_reproduces_the_network_exactly() {
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
     names.sort();
-    let mut expected: Vec<String> = reference_keys().into_keys().collect();
+    let mut expected: Vec<String> = reference_keys(Variant::F).into_keys().collect();
     expected.sort();
     assert_eq!(names, expected);
 

@@ -1,5 +1,4 @@
-//! The residual hourglass of the attention-based residual module (PSMNet-style, 2-D, no
-//! biases).
+//! The hourglass of the residual modules (PSMNet-style, 2-D, no biases).
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
@@ -13,9 +12,9 @@ pub const HOURGLASS_WIDTH: usize = 32;
 /// c1..c6 and the 1x1 output of the hourglass; the field names are PyTorch's.
 #[derive(Module, Debug)]
 pub struct Hourglass {
-    /// Conv3x3(C+10, P, s2) + BN.
+    /// Conv3x3(C+10, P, s2) + BN (`2P` wide in the normal module).
     pub conv1: ConvBn,
-    /// Conv3x3(P, 2P) + BN.
+    /// Conv3x3(P, 2P) + BN (input `2P` in the normal module).
     pub conv2: ConvBn,
     /// Conv3x3(2P, 4P, s2) + BN.
     pub conv3: ConvBn,
@@ -34,12 +33,13 @@ pub struct Hourglass {
 }
 
 impl Hourglass {
-    /// An hourglass over `in_channels` input channels.
-    pub fn new(in_channels: usize, device: &Device) -> Self {
+    /// An hourglass over `in_channels` input channels whose first layer is `first_width`
+    /// wide (`P` in the attention-based module, `2P` in the normal one).
+    pub fn new(in_channels: usize, first_width: usize, device: &Device) -> Self {
         let p = HOURGLASS_WIDTH;
         Hourglass {
-            conv1: ConvBn::new(in_channels, p, 3, 2, device),
-            conv2: ConvBn::new(p, 2 * p, 3, 1, device),
+            conv1: ConvBn::new(in_channels, first_width, 3, 2, device),
+            conv2: ConvBn::new(first_width, 2 * p, 3, 1, device),
             conv3: ConvBn::new(2 * p, 4 * p, 3, 2, device),
             conv4: ConvBn::new(4 * p, 4 * p, 3, 1, device),
             conv5: ConvTransposeBn::new(4 * p, 2 * p, device),

@@ -1,5 +1,6 @@
-//! The attention-based residual module `Residual_s` (Section III-C): refines an upsampled
-//! disparity with the photometric error of warping the right image onto the left.
+//! The residual module `Residual_s`: refines an upsampled disparity with the photometric
+//! error of warping the right image onto the left. Two kinds: the attention-based module of
+//! Section III-C (EDNet-F, EDNet-NS) and the authors' "normal" module (EDNet-NA).
 
 use burn::module::Module;
 use burn::tensor::module::avg_pool2d;
@@ -7,16 +8,27 @@ use burn::tensor::ops::AvgPoolOptions;
 use burn::tensor::{Device, Tensor};
 
 use super::attention::SpatialAttention;
-use super::hourglass::Hourglass;
+use super::hourglass::{HOURGLASS_WIDTH, Hourglass};
 use super::warp::warp_right_to_left;
 
 /// Channels of the query: left (3), right (3), error (3), disparity (1).
 pub const QUERY_CHANNELS: usize = 10;
 
+/// The two residual modules of the paper's ablation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ResidualKind {
+    /// Section III-C: spatial attention over `cat(feature, query)`, hourglass `P` wide at c1.
+    Attention,
+    /// The public code's `res_submodule` with `res_type = 'normal'`: no attention, input
+    /// `cat(left, right, d, error, feature)`, hourglass `2P` wide at c1 and c2.
+    Normal,
+}
+
 /// The residual module of one scale.
 #[derive(Module, Debug)]
 pub struct ResidualModule {
-    /// Spatial attention; `None` for EDNet-NA (attention fixed to 1).
+    /// Spatial attention; `None` in the normal module ([`ResidualKind::Normal`], EDNet-NA),
+    /// which also orders its input differently.
     pub attention: Option<SpatialAttention>,
     /// c1 .. c6 of the hourglass.
     pub hourglass: Hourglass,
@@ -33,8 +45,8 @@ pub struct ResidualSpec {
     pub scale: usize,
     /// Channels of the decoder feature at this scale.
     pub feature_channels: usize,
-    /// Whether the module has spatial attention (EDNet-NA has none).
-    pub attention: bool,
+    /// Attention-based or normal.
+    pub kind: ResidualKind,
     /// Whether the photometric error map is computed (zeros otherwise).
     pub error_map: bool,
 }
@@ -42,11 +54,17 @@ pub struct ResidualSpec {
 impl ResidualSpec {
     /// The module.
     pub fn init(&self, device: &Device) -> ResidualModule {
+        let in_channels = self.feature_channels + QUERY_CHANNELS;
+        let (attention, first_width) = match self.kind {
+            ResidualKind::Attention => (
+                Some(SpatialAttention::new(QUERY_CHANNELS, device)),
+                HOURGLASS_WIDTH,
+            ),
+            ResidualKind::Normal => (None, 2 * HOURGLASS_WIDTH),
+        };
         ResidualModule {
-            attention: self
-                .attention
-                .then(|| SpatialAttention::new(QUERY_CHANNELS, device)),
-            hourglass: Hourglass::new(self.feature_channels + QUERY_CHANNELS, device),
+            attention,
+            hourglass: Hourglass::new(in_channels, first_width, device),
             scale: self.scale,
             use_error_map: self.error_map,
         }
@@ -78,11 +96,12 @@ impl ResidualModule {
         } else {
             left.zeros_like()
         };
-        let query = Tensor::cat(vec![left, right, error, d], 1);
-        let x = Tensor::cat(vec![feature, query.clone()], 1);
         let x = match &self.attention {
-            Some(attention) => x * attention.forward(query),
-            None => x,
+            Some(attention) => {
+                let query = Tensor::cat(vec![left, right, error, d], 1);
+                Tensor::cat(vec![feature, query.clone()], 1) * attention.forward(query)
+            }
+            None => Tensor::cat(vec![left, right, d, error, feature], 1),
         };
         self.hourglass.forward(x).mul_scalar(f as f64)
     }
