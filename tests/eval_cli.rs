@@ -284,3 +284,175 @@ fn walk(dir: &Path) -> Vec<PathBuf> {
     }
     files
 }
+
+#[test]
+fn kitti_predictions_are_evaluated_under_the_devkit_protocol() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("kitti2015");
+    write_tree(&SynthRequest {
+        layout: SynthLayout::Kitti2015,
+        out: root.clone(),
+        pairs: 3,
+        height: 40,
+        width: 90,
+        seed: 11,
+    })
+    .unwrap();
+    let samples = ednet_data::dataset::index_kitti(
+        &root,
+        ednet_data::dataset::KittiYear::K2015,
+        ednet_data::dataset::KittiSplit::TrainAll,
+        Default::default(),
+    )
+    .unwrap();
+    // Exact predictions (the ground truth itself, holes where it has none).
+    let exact = dir.path().join("exact");
+    std::fs::create_dir_all(&exact).unwrap();
+    // All-hole predictions: the devkit leaves -1 everywhere, an error of gt + 1.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let (mut error_sum, mut pixels) = (0.0f64, 0usize);
+    for sample in &samples {
+        let gt_path = sample.disparity.as_ref().unwrap();
+        std::fs::copy(gt_path, exact.join(format!("{}.png", sample.name))).unwrap();
+        let gt = read_disparity(gt_path).unwrap();
+        let holes = map(gt.width, &vec![-5.0; gt.data.len()]);
+        write_disparity(empty.join(format!("{}.pfm", sample.name)), &holes).unwrap();
+        for &g in gt.data.iter().filter(|&&g| g > 0.0) {
+            error_sum += f64::from(g) + 1.0;
+            pixels += 1;
+        }
+    }
+    let run = |pred: &Path, out: &str| {
+        let out = dir.path().join(out);
+        let o = eval(&[
+            "--pred",
+            s(pred),
+            "--dataset",
+            "kitti2015",
+            "--root",
+            s(&root),
+            "--json",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        json(&out)
+    };
+    let j = run(&exact, "exact.json");
+    assert_eq!(j["benchmark"], "kitti2015");
+    assert_eq!(j["images"], 3);
+    for key in ["d1_bg", "d1_fg", "d1_all", "epe"] {
+        assert_eq!(j[key], 0.0, "{key}: {j}");
+        assert_eq!(j["noc"][key], 0.0, "noc {key}: {j}");
+    }
+    assert_eq!(j["density"], 100.0);
+    let j = run(&empty, "empty.json");
+    assert_eq!(j["density"], 0.0);
+    let epe = j["epe"].as_f64().unwrap();
+    let expected = error_sum / pixels as f64;
+    assert!(
+        (epe - expected).abs() < 1e-6 * expected,
+        "{epe} vs {expected}"
+    );
+    assert_eq!(j["d1_all"], 100.0);
+    // A missing prediction is an error naming the file expected.
+    std::fs::remove_file(exact.join(format!("{}.png", samples[1].name))).unwrap();
+    let o = eval(&[
+        "--pred",
+        s(&exact),
+        "--dataset",
+        "kitti2015",
+        "--root",
+        s(&root),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains(&samples[1].name),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_checkpoint_on_a_kitti_config_reports_what_its_saved_predictions_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let weights = random_weights(dir.path());
+    let root = dir.path().join("kitti2015");
+    write_tree(&SynthRequest {
+        layout: SynthLayout::Kitti2015,
+        out: root.clone(),
+        pairs: 2,
+        height: 40,
+        width: 90,
+        seed: 5,
+    })
+    .unwrap();
+    let config = dir.path().join("kitti.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[dataset]\nkind = \"kitti2015\"\nroot = {:?}\n[train]\nepochs = 1\n",
+            root.display().to_string()
+        ),
+    )
+    .unwrap();
+    let from_checkpoint = dir.path().join("checkpoint.json");
+    let o = eval(&[
+        "--checkpoint",
+        s(&weights),
+        "--config",
+        s(&config),
+        "--split",
+        "train_all",
+        "--json",
+        s(&from_checkpoint),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The same network's predictions saved as PFM, evaluated as files.
+    let device = Device::flex();
+    let model = load_weights(EdNet::new(&EdNetConfig::default(), &device), &weights).unwrap();
+    let samples = DatasetSpec::Kitti2015 {
+        root: root.clone(),
+        ground_truth: Default::default(),
+    }
+    .index(Split::TrainAll)
+    .unwrap();
+    let pred_dir = dir.path().join("pred");
+    std::fs::create_dir_all(&pred_dir).unwrap();
+    for sample in &samples {
+        let (l, r) = (
+            read_rgb(&sample.left).unwrap(),
+            read_rgb(&sample.right).unwrap(),
+        );
+        let prediction = predict_pair(&model, &l, &r, &device).unwrap();
+        write_disparity(pred_dir.join(format!("{}.pfm", sample.name)), &prediction).unwrap();
+    }
+    let from_files = dir.path().join("files.json");
+    let o = eval(&[
+        "--pred",
+        s(&pred_dir),
+        "--dataset",
+        "kitti2015",
+        "--root",
+        s(&root),
+        "--json",
+        s(&from_files),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (a, b) = (json(&from_checkpoint), json(&from_files));
+    for key in ["d1_bg", "d1_fg", "d1_all", "epe", "density"] {
+        let (x, y) = (a[key].as_f64().unwrap(), b[key].as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= 1e-6 * y.abs().max(1.0),
+            "{key}: {x} vs {y}"
+        );
+        let (x, y) = (
+            a["noc"][key].as_f64().unwrap(),
+            b["noc"][key].as_f64().unwrap(),
+        );
+        assert!(
+            (x - y).abs() <= 1e-6 * y.abs().max(1.0),
+            "noc {key}: {x} vs {y}"
+        );
+    }
+    assert_eq!(a["density"], 100.0);
+}

@@ -223,3 +223,88 @@ fn weights_aliases_and_typed_arguments() {
     ]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("NRS"));
 }
+
+/// A checkpoint directory builds the network from its own `config.toml`: another
+/// `error_maps_at` or variant than the defaults is honoured, and a contradicting flag is an
+/// error naming both values.
+#[test]
+fn a_checkpoint_directory_brings_its_own_network_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, left, right) = setup(dir.path(), 64, 128);
+    let config = EdNetConfig {
+        variant: ednet_model::Variant::Ns,
+        error_maps_at: vec![0],
+        ..EdNetConfig::default()
+    };
+    let device = Device::flex();
+    let model = EdNet::new_seeded(&config, &device, 3);
+    let checkpoint = dir.path().join("checkpoint");
+    std::fs::create_dir_all(&checkpoint).unwrap();
+    save_pytorch_safetensors(&model, &checkpoint.join("model.safetensors")).unwrap();
+    std::fs::write(
+        checkpoint.join("config.toml"),
+        "[dataset]\nkind = \"sceneflow\"\nroot = \"x\"\n\
+         [model]\nvariant = \"NS\"\nerror_maps_at = [0]\n[train]\nepochs = 1\n",
+    )
+    .unwrap();
+    let prefix = dir.path().join("pred");
+    let o = infer(&[
+        "--weights",
+        checkpoint.to_str().unwrap(),
+        "--left",
+        &left,
+        "--right",
+        &right,
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let ours = read_disparity(dir.path().join("pred.pfm")).unwrap();
+    let expected = ednet_eval::inference::predict_pair(
+        &model,
+        &read_rgb(&left).unwrap(),
+        &read_rgb(&right).unwrap(),
+        &device,
+    )
+    .unwrap();
+    assert_eq!(ours.data, expected.data);
+    // The same weights in a network with error maps at every scale predict otherwise.
+    let defaults = ednet_model::weights::load_weights(
+        EdNet::new(
+            &EdNetConfig::with_variant(ednet_model::Variant::Ns),
+            &device,
+        ),
+        &checkpoint,
+    )
+    .unwrap();
+    let other = ednet_eval::inference::predict_pair(
+        &defaults,
+        &read_rgb(&left).unwrap(),
+        &read_rgb(&right).unwrap(),
+        &device,
+    )
+    .unwrap();
+    assert_ne!(other.data, expected.data);
+    for (flag, value, names) in [
+        ("--variant", "F", ["--variant F", "\"NS\""]),
+        ("--max-disp", "96", ["--max-disp 96", "max_disp = 192"]),
+    ] {
+        let o = infer(&[
+            "--weights",
+            checkpoint.to_str().unwrap(),
+            "--left",
+            &left,
+            "--right",
+            &right,
+            "--out",
+            prefix.to_str().unwrap(),
+            flag,
+            value,
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{flag} {value} accepted");
+        for name in names {
+            assert!(err.contains(name) && err.contains("config.toml"), "{err}");
+        }
+    }
+}

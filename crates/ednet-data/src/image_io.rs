@@ -52,6 +52,26 @@ pub fn decode_rgb(bytes: &[u8]) -> Result<RgbImage, String> {
     })
 }
 
+/// Reads an 8-bit single-channel PNG (e.g. KITTI 2015's `obj_map`) as `(width, height,
+/// values)`, row-major. Other PNG kinds are refused, naming the file.
+pub fn read_gray8_png(path: impl AsRef<Path>) -> Result<(usize, usize, Vec<u8>)> {
+    let path = path.as_ref();
+    let bytes = read_file(path)?;
+    let image = image::load_from_memory_with_format(&bytes, ImageFormat::Png)
+        .map_err(|e| DataError::format(path, format!("cannot decode PNG: {e}")))?;
+    match image {
+        DynamicImage::ImageLuma8(gray) => Ok((
+            gray.width() as usize,
+            gray.height() as usize,
+            gray.into_raw(),
+        )),
+        other => Err(DataError::format(
+            path,
+            format!("expected an 8-bit greyscale PNG, found {:?}", other.color()),
+        )),
+    }
+}
+
 /// Writes an 8-bit RGB image as PNG, atomically.
 pub fn write_rgb_png(path: impl AsRef<Path>, image: &RgbImage) -> Result<()> {
     let path = path.as_ref();

@@ -27,4 +27,4 @@ pub mod synth_tree;
 pub mod transforms;
 
 pub use error::{DataError, Result};
-pub use sample::{GroundTruthDensity, StereoSample};
+pub use sample::{EvaluationFiles, GroundTruthDensity, StereoSample};

@@ -26,6 +26,19 @@ pub struct StereoSample {
     pub disparity: Option<PathBuf>,
     /// Dense or sparse ground truth (meaningless without `disparity`).
     pub density: GroundTruthDensity,
+    /// Benchmark extras for the official evaluation protocols, where the dataset has them.
+    pub evaluation: EvaluationFiles,
+}
+
+/// The files a benchmark's evaluation reads besides the disparity ground truth (KITTI's
+/// non-occluded map and object map); each `None` where the dataset has none or the file is
+/// absent.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct EvaluationFiles {
+    /// Ground truth of the non-occluded pixels only (KITTI `disp_noc*`).
+    pub noc_disparity: Option<PathBuf>,
+    /// 8-bit map whose pixels > 0 are foreground objects (KITTI 2015 `obj_map`).
+    pub object_map: Option<PathBuf>,
 }
 
 impl StereoSample {

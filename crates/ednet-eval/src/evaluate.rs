@@ -8,10 +8,15 @@ use std::time::Instant;
 use crate::inference::{InferenceError, predict_pair};
 use burn::tensor::Device;
 use ednet_data::disparity::{DisparityMap, read_disparity};
+use ednet_data::image_io::read_gray8_png;
 use ednet_data::image_io::{read_rgb, write_rgb_png};
-use ednet_data::sample::StereoSample;
+use ednet_data::sample::{GroundTruthDensity, StereoSample};
 use ednet_model::EdNet;
 
+use crate::devkit::{
+    Benchmark, BenchmarkImage, BenchmarkReport, PredictionSource, RegionCounts, fill_holes,
+    mark_holes,
+};
 use crate::metrics::{ErrorCounts, SizeMismatch};
 use crate::report::{EvalReport, ImageResult};
 use crate::visualize::error_panel;
@@ -65,8 +70,11 @@ pub enum EvalError {
 
 /// Options of a network evaluation.
 pub struct ModelEvalOptions<'a> {
-    /// Ground truth at or above this is invalid.
+    /// Dense ground truth (Scene Flow) at or above this is invalid; sparse (KITTI) ground
+    /// truth has no cap: every pixel > 0 counts, as in the devkits.
     pub max_disp: f32,
+    /// The benchmark protocol to report as well (KITTI configs).
+    pub benchmark: Option<Benchmark>,
     /// Write the error panel of the first `n` images into the folder.
     pub visualize: Option<(&'a Path, usize)>,
 }
@@ -125,6 +133,7 @@ pub fn evaluate_model(
     }
     let mut total = ErrorCounts::default();
     let mut per_image = Vec::with_capacity(samples.len());
+    let mut benchmark = options.benchmark.map(BenchmarkReport::new);
     for (i, sample) in samples.iter().enumerate() {
         let gt_path = sample
             .disparity
@@ -138,8 +147,18 @@ pub fn evaluate_model(
                 name: sample.name.clone(),
                 source,
             })?;
+        let mut prediction = prediction;
+        // A network's output has no holes: a non-finite value is an infinite error.
+        for v in prediction.data.iter_mut().filter(|v| !v.is_finite()) {
+            *v = f32::INFINITY;
+        }
         let time_ms = start.elapsed().as_secs_f64() * 1000.0;
         check_sizes(&prediction, &sample.name, &gt, gt_path)?;
+        if let Some(report) = &mut benchmark {
+            report
+                .images
+                .push(benchmark_image(sample, &prediction, &gt, gt_path)?);
+        }
         if let Some((dir, n)) = options.visualize
             && i < n
         {
@@ -150,7 +169,7 @@ pub fn evaluate_model(
             &sample.name,
             &prediction,
             &gt,
-            options.max_disp,
+            ground_truth_cap(sample, options.max_disp),
             Some(time_ms),
             &mut total,
         );
@@ -162,7 +181,139 @@ pub fn evaluate_model(
         per_image,
         missing: Vec::new(),
         peak_rss_mb: peak_rss_mb(),
+        benchmark,
     })
+}
+
+/// The ground-truth cap of a sample: `max_disp` for dense ground truth (the Scene Flow
+/// papers' `0 < gt < max_disp`), none for sparse (KITTI) ground truth.
+pub fn ground_truth_cap(sample: &StereoSample, max_disp: f32) -> f32 {
+    match sample.density {
+        GroundTruthDensity::Dense => max_disp,
+        GroundTruthDensity::Sparse => f32::INFINITY,
+    }
+}
+
+/// One image under a benchmark's protocol: `prediction` (NaN = hole) against the sample's
+/// ground truth `gt` (read from `gt_path`), its noc map and its object map when it has them.
+fn benchmark_image(
+    sample: &StereoSample,
+    prediction: &DisparityMap,
+    gt: &DisparityMap,
+    gt_path: &Path,
+) -> Result<BenchmarkImage, EvalError> {
+    let foreground = match &sample.evaluation.object_map {
+        Some(path) => {
+            let (width, height, values) = read_gray8_png(path)?;
+            if (width, height) != (gt.width, gt.height) {
+                return Err(EvalError::SizeMismatch {
+                    prediction: path.display().to_string(),
+                    pred_size: (width, height),
+                    ground_truth: gt_path.to_path_buf(),
+                    gt_size: (gt.width, gt.height),
+                });
+            }
+            Some(values.into_iter().map(|v| v > 0).collect::<Vec<bool>>())
+        }
+        None => None,
+    };
+    let region = |map: &DisparityMap| {
+        RegionCounts::of_image(&prediction.data, &map.data, foreground.as_deref(), gt.width)
+            .unwrap_or_else(|SizeMismatch { .. }| unreachable!("sizes were checked"))
+    };
+    let noc = match &sample.evaluation.noc_disparity {
+        Some(path) => {
+            let noc = read_disparity(path)?;
+            check_sizes(&noc, &path.display().to_string(), gt, gt_path)?;
+            Some(region(&noc))
+        }
+        None => None,
+    };
+    Ok(BenchmarkImage {
+        name: sample.name.clone(),
+        all: region(gt),
+        noc,
+    })
+}
+
+/// A prediction file whose holes are marked NaN (see [`mark_holes`]).
+fn read_prediction_with_holes(path: &Path) -> Result<DisparityMap, EvalError> {
+    let mut map = read_disparity(path)?;
+    let source = if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        PredictionSource::KittiPng
+    } else {
+        PredictionSource::Pfm
+    };
+    mark_holes(&mut map.data, source);
+    Ok(map)
+}
+
+/// Evaluates the predictions under `pred_dir`, named after the samples (`NAME.pfm` or
+/// `NAME.png`; the PFM where both exist), under `benchmark`'s protocol: holes filled as the
+/// devkit does, no ground-truth cap. A sample without prediction is an error, or with
+/// `allow_missing` is listed in [`EvalReport::missing`] and left out.
+pub fn evaluate_benchmark_predictions(
+    pred_dir: &Path,
+    samples: &[StereoSample],
+    benchmark: Benchmark,
+    allow_missing: bool,
+) -> Result<EvalReport, EvalError> {
+    let mut total = ErrorCounts::default();
+    let mut report = EvalReport {
+        benchmark: Some(BenchmarkReport::new(benchmark)),
+        ..EvalReport::default()
+    };
+    for sample in samples {
+        let gt_path = sample
+            .disparity
+            .as_ref()
+            .ok_or_else(|| EvalError::NoGroundTruth(sample.name.clone()))?;
+        let stem = pred_dir.join(&sample.name);
+        let Some(pred_path) = ["pfm", "png"]
+            .into_iter()
+            .map(|ext| stem.with_extension(ext))
+            .find(|p| p.is_file())
+        else {
+            if allow_missing {
+                report.missing.push(sample.name.clone());
+                continue;
+            }
+            return Err(EvalError::MissingPrediction {
+                ground_truth: gt_path.clone(),
+                expected: stem,
+            });
+        };
+        let gt = read_disparity(gt_path)?;
+        let prediction = read_prediction_with_holes(&pred_path)?;
+        check_sizes(&prediction, &pred_path.display().to_string(), &gt, gt_path)?;
+        let image = benchmark_image(sample, &prediction, &gt, gt_path)?;
+        let mut filled = prediction;
+        fill_holes(&mut filled.data, gt.width, gt.height);
+        report.per_image.push(image_result(
+            &sample.name,
+            &filled,
+            &gt,
+            ground_truth_cap(sample, f32::INFINITY),
+            None,
+            &mut total,
+        ));
+        if let Some(b) = &mut report.benchmark {
+            b.images.push(image);
+        }
+    }
+    if report.per_image.is_empty() {
+        return Err(EvalError::Empty(format!(
+            "{}: none of the {} samples has a prediction",
+            pred_dir.display(),
+            samples.len()
+        )));
+    }
+    report.pooled = total.metrics();
+    report.peak_rss_mb = peak_rss_mb();
+    Ok(report)
 }
 
 /// Disparity files (`.pfm`, `.png`) under `root`, keyed by relative path without extension.

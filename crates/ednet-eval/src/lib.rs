@@ -1,6 +1,7 @@
 //! `ednet-eval`: metrics, evaluation and inference on top of `ednet-model` and `ednet-data`.
 //!
 //! - [`metrics`]: EPE, >1px, >3px, D1-all (and >2/4/5px), pooled and per image.
+//! - [`devkit`]: the KITTI 2012 / 2015 devkits' protocols (hole filling, D1-bg/fg, Out-Noc/All).
 //! - [`evaluate`]: a network on a split, saved predictions against ground truth.
 //! - [`report`]: the result as a table, JSON and CSV.
 //! - [`submission`]: KITTI 2012 / 2015 submission layouts.
@@ -13,6 +14,7 @@
 
 pub mod colormap;
 pub mod config;
+pub mod devkit;
 pub mod evaluate;
 pub mod inference;
 pub mod metrics;

@@ -1,6 +1,7 @@
 //! Disparity metrics exactly as the stereo literature and the KITTI devkit define them.
 //!
-//! Only valid ground-truth pixels count: finite and `0 < gt < max_disp`. With
+//! Only valid ground-truth pixels count: finite and `0 < gt < max_disp` (`max_disp`
+//! infinite for the sparse KITTI ground truth, whose every pixel > 0 counts). With
 //! `e = |d - gt|`: EPE is the mean of `e`; `>Npx` is the percentage of pixels with `e > N`;
 //! D1-all is the percentage with `e > 3` **and** `e > 0.05 gt` (KITTI 2015). Split-level
 //! values are pooled: errors and valid-pixel counts are summed over images, then divided.
@@ -48,26 +49,31 @@ impl ErrorCounts {
         }
         let mut counts = ErrorCounts::default();
         for (&d, &gt) in prediction.iter().zip(ground_truth) {
-            if !is_valid_disparity(gt, max_disp) {
-                continue;
-            }
-            let e = if d.is_finite() {
-                f64::from((d - gt).abs())
-            } else {
-                f64::INFINITY
-            };
-            counts.pixels += 1;
-            counts.error_sum += e;
-            for (n, over) in counts.over.iter_mut().enumerate() {
-                if e > (n + 1) as f64 {
-                    *over += 1;
-                }
-            }
-            if e > 3.0 && e > 0.05 * f64::from(gt) {
-                counts.d1_outliers += 1;
+            if is_valid_disparity(gt, max_disp) {
+                counts.add_pixel(d, gt);
             }
         }
         Ok(counts)
+    }
+
+    /// Counts one valid ground-truth pixel and its prediction (a non-finite prediction is an
+    /// infinite error).
+    pub fn add_pixel(&mut self, prediction: f32, ground_truth: f32) {
+        let e = if prediction.is_finite() {
+            f64::from((prediction - ground_truth).abs())
+        } else {
+            f64::INFINITY
+        };
+        self.pixels += 1;
+        self.error_sum += e;
+        for (n, over) in self.over.iter_mut().enumerate() {
+            if e > (n + 1) as f64 {
+                *over += 1;
+            }
+        }
+        if e > 3.0 && e > 0.05 * f64::from(ground_truth) {
+            self.d1_outliers += 1;
+        }
     }
 
     /// Adds another image's (or split's) counts.

@@ -4,6 +4,7 @@
 
 use std::fmt::Write;
 
+use crate::devkit::BenchmarkReport;
 use crate::metrics::Metrics;
 
 /// One evaluated image.
@@ -28,10 +29,20 @@ pub struct EvalReport {
     pub missing: Vec<String>,
     /// Peak resident memory of the process in MB.
     pub peak_rss_mb: Option<f64>,
+    /// The benchmark's official values (KITTI), when the dataset has a protocol; its keys
+    /// are added to the JSON (overriding `epe` and `d1_all` with the devkit's values).
+    pub benchmark: Option<BenchmarkReport>,
 }
 
 fn json_metric(v: Option<f64>) -> serde_json::Value {
     v.map_or(serde_json::Value::Null, serde_json::Value::from)
+}
+
+/// Adds (or replaces) `values` in the JSON object `object`.
+fn merge(object: &mut serde_json::Value, values: serde_json::Map<String, serde_json::Value>) {
+    if let Some(object) = object.as_object_mut() {
+        object.extend(values);
+    }
 }
 
 fn csv_metric(v: Option<f64>) -> String {
@@ -51,8 +62,9 @@ impl EvalReport {
         let per_image: Vec<serde_json::Value> = self
             .per_image
             .iter()
-            .map(|r| {
-                serde_json::json!({
+            .enumerate()
+            .map(|(i, r)| {
+                let mut row = serde_json::json!({
                     "name": r.name,
                     "epe": json_metric(r.metrics.epe),
                     "bad1": json_metric(r.metrics.bad1),
@@ -60,10 +72,14 @@ impl EvalReport {
                     "d1_all": json_metric(r.metrics.d1_all),
                     "pixels": r.metrics.pixels,
                     "time_ms": r.time_ms,
-                })
+                });
+                if let Some(b) = self.benchmark.as_ref().filter(|b| i < b.images.len()) {
+                    merge(&mut row, b.image_values(i));
+                }
+                row
             })
             .collect();
-        serde_json::json!({
+        let mut json = serde_json::json!({
             "epe": json_metric(m.epe),
             "bad1": json_metric(m.bad1),
             "bad2": json_metric(m.bad2),
@@ -78,7 +94,12 @@ impl EvalReport {
             "mean_time_ms": self.mean_time_ms(),
             "peak_rss_mb": self.peak_rss_mb,
             "per_image": per_image,
-        })
+        });
+        if let Some(b) = &self.benchmark {
+            json["benchmark"] = b.benchmark.name().into();
+            merge(&mut json, b.values());
+        }
+        json
     }
 
     /// The per-image CSV: `name,epe,bad1,bad3,d1_all,pixels,time_ms`.
@@ -114,6 +135,9 @@ impl EvalReport {
         let _ = writeln!(out, "| >1px | {} |", f(m.bad1, " %"));
         let _ = writeln!(out, "| >3px | {} |", f(m.bad3, " %"));
         let _ = writeln!(out, "| D1-all | {} |", f(m.d1_all, " %"));
+        if let Some(b) = &self.benchmark {
+            out.push_str(&b.table_rows());
+        }
         let _ = writeln!(out, "| images | {} |", self.per_image.len());
         let _ = writeln!(out, "| valid pixels | {} |", m.pixels);
         if !self.missing.is_empty() {
@@ -162,6 +186,7 @@ mod tests {
             ],
             missing: vec!["d".into()],
             peak_rss_mb: Some(100.0),
+            benchmark: None,
         };
         let j = report.to_json();
         assert_eq!(j["epe"], 1.5);

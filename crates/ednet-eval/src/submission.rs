@@ -10,37 +10,16 @@ use ednet_data::image_io::read_rgb;
 use ednet_data::sample::StereoSample;
 use ednet_model::EdNet;
 
+use crate::devkit::Benchmark;
 use crate::evaluate::EvalError;
 use crate::predictions::for_kitti_png;
 
-/// Which benchmark a submission is for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum KittiBenchmark {
-    /// KITTI 2012 stereo.
-    Kitti2012,
-    /// KITTI 2015 scene flow (stereo).
-    Kitti2015,
-}
-
-impl std::str::FromStr for KittiBenchmark {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "kitti2012" => Ok(KittiBenchmark::Kitti2012),
-            "kitti2015" => Ok(KittiBenchmark::Kitti2015),
-            other => Err(format!(
-                "unknown benchmark {other:?}: expected kitti2015 or kitti2012"
-            )),
-        }
-    }
-}
-
 /// Where the prediction for the test image named `name` (`NNNNNN_10`) goes under `out`.
-pub fn submission_file(out: &Path, benchmark: KittiBenchmark, name: &str) -> PathBuf {
+pub fn submission_file(out: &Path, benchmark: Benchmark, name: &str) -> PathBuf {
     let file = format!("{name}.png");
     match benchmark {
-        KittiBenchmark::Kitti2015 => out.join("disp_0").join(file),
-        KittiBenchmark::Kitti2012 => out.join(file),
+        Benchmark::Kitti2015 => out.join("disp_0").join(file),
+        Benchmark::Kitti2012 => out.join(file),
     }
 }
 
@@ -49,7 +28,7 @@ pub fn submission_file(out: &Path, benchmark: KittiBenchmark, name: &str) -> Pat
 pub fn write_submission(
     model: &EdNet,
     samples: &[StereoSample],
-    benchmark: KittiBenchmark,
+    benchmark: Benchmark,
     out: &Path,
     device: &Device,
     mut on_image: impl FnMut(&Path),
@@ -81,13 +60,13 @@ mod tests {
     fn layouts_follow_the_devkit() {
         let out = Path::new("/sub");
         assert_eq!(
-            submission_file(out, KittiBenchmark::Kitti2015, "000007_10"),
+            submission_file(out, Benchmark::Kitti2015, "000007_10"),
             Path::new("/sub/disp_0/000007_10.png")
         );
         assert_eq!(
-            submission_file(out, KittiBenchmark::Kitti2012, "000194_10"),
+            submission_file(out, Benchmark::Kitti2012, "000194_10"),
             Path::new("/sub/000194_10.png")
         );
-        assert!("kitti2016".parse::<KittiBenchmark>().is_err());
+        assert!("kitti2016".parse::<Benchmark>().is_err());
     }
 }

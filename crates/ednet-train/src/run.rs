@@ -17,8 +17,10 @@ use ednet_backend::device::{panic_message, training_devices};
 use ednet_data::fs::write_file_atomically;
 use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::sample::StereoSample;
+use ednet_eval::devkit::{Benchmark, benchmark_of};
 use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
 use ednet_eval::metrics::Metrics;
+use ednet_eval::report::EvalReport;
 use ednet_model::EdNet;
 use ednet_model::weights::load_weights;
 
@@ -30,32 +32,41 @@ pub use crate::run_dir::{BEST, LATEST};
 use crate::run_dir::{MetricsLog, RunDir};
 use crate::step::{StepError, train_step_parallel};
 
-/// Pooled metrics of `model` (in eval mode) on `samples`, full images padded to 64: the
-/// evaluation of `ednet-eval`.
+/// The evaluation of `ednet-eval` of `model` (in eval mode) on `samples`, full images
+/// padded to 64: pooled metrics, and the official values of `benchmark` when given.
 pub fn validate(
     model: &EdNet,
     samples: &[StereoSample],
     max_disp: f32,
+    benchmark: Option<Benchmark>,
     device: &Device,
-) -> Result<Metrics> {
+) -> Result<EvalReport> {
     let options = ModelEvalOptions {
         max_disp,
+        benchmark,
         visualize: None,
     };
-    let report = evaluate_model(
+    Ok(evaluate_model(
         &model.valid(),
         samples,
         &device.clone().inner(),
         &options,
         |_| {},
-    )?;
-    Ok(report.pooled)
+    )?)
 }
 
-fn validation_record(epoch: usize, m: &Metrics) -> serde_json::Value {
-    serde_json::json!({
+/// The `metrics.jsonl` line of a validation: the pooled metrics, then the benchmark's own
+/// keys (KITTI: `d1_bg`, `d1_fg`, ... or `out_noc_3`, ...), which take precedence.
+fn validation_record(epoch: usize, report: &EvalReport) -> serde_json::Value {
+    let m = &report.pooled;
+    let mut record = serde_json::json!({
         "epoch": epoch, "epe": m.epe, "bad1": m.bad1, "bad3": m.bad3, "d1_all": m.d1_all, "pixels": m.pixels,
-    })
+    });
+    if let (Some(b), Some(object)) = (&report.benchmark, record.as_object_mut()) {
+        object.insert("benchmark".into(), b.benchmark.name().into());
+        object.extend(b.values());
+    }
+    record
 }
 
 /// How a run ended.
@@ -271,8 +282,9 @@ impl Run {
             last: None,
         };
         if config.validation.at_start && !options.resume {
-            let m = run.validate()?;
-            run.log.write(validation_record(0, &m))?;
+            let report = run.validate()?;
+            run.log.write(validation_record(0, &report))?;
+            let m = report.pooled;
             run.initial = Some(m);
             run.last = Some(m);
         }
@@ -285,12 +297,14 @@ impl Run {
             .expect("the model is back after every step")
     }
 
-    /// Pooled validation metrics of the network as it is now.
-    pub fn validate(&self) -> Result<Metrics> {
+    /// The validation of the network as it is now (pooled metrics, and the benchmark's
+    /// official values on a KITTI dataset).
+    pub fn validate(&self) -> Result<EvalReport> {
         validate(
             self.model(),
             &self.val_samples,
             self.config.model.max_disp as f32,
+            benchmark_of(&self.config.dataset),
             &self.devices[0],
         )
     }
@@ -317,8 +331,8 @@ impl Run {
         let t = &self.config.train;
         let (max_steps, every) = (t.max_steps, self.config.checkpoint.every_steps);
         let per_epoch = self.loader.batches_per_epoch();
-        let lr = self.config.schedule.lr(epoch - 1);
         for batch in self.loader.epoch(epoch as u64, first) {
+            let lr = self.config.schedule.lr_at(epoch - 1, self.state.step);
             if self.stop.load(Ordering::SeqCst) {
                 return Ok(Some(Ending::Interrupted));
             }
@@ -411,8 +425,9 @@ impl Run {
         let every = self.config.validation.every_epochs;
         let mut improved = false;
         if every > 0 && (epoch.is_multiple_of(every) || epoch == self.config.train.epochs) {
-            let m = self.validate()?;
-            self.log.write(validation_record(epoch, &m))?;
+            let report = self.validate()?;
+            self.log.write(validation_record(epoch, &report))?;
+            let m = report.pooled;
             self.progress.println(&format!(
                 "epoch {epoch}: validation EPE {:.3}, D1-all {:.2} %",
                 m.epe.unwrap_or(f64::NAN),

@@ -44,7 +44,7 @@ fn the_kitti_configs_follow_the_fine_tuning_recipe() {
         assert_eq!(c.train.crop, [256, 512], "{name}");
         assert_eq!(c.train.loss_weights, KITTI_WEIGHTS, "{name}");
         assert_eq!(c.train.split, Split::TrainAll, "{name}");
-        assert_eq!(c.schedule, Schedule::Constant { lr: 1e-4 }, "{name}");
+        assert_eq!(c.schedule, Schedule::kitti(), "{name}");
         assert_eq!(c.checkpoint.best_metric, BestMetric::D1All, "{name}");
     }
     let mixed = TrainConfig::load(&config_path("kitti.toml"), &[]).unwrap();

@@ -280,6 +280,7 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     .unwrap();
     let options = ModelEvalOptions {
         max_disp: 192.0,
+        benchmark: None,
         visualize: None,
     };
     let on_gpu = evaluate_model(&load(&plain_gpu), &samples, &plain_gpu, &options, |_| {}).unwrap();

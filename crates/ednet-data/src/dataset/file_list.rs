@@ -58,6 +58,7 @@ pub fn index_file_list(root: &Path, list: &Path) -> Result<Vec<StereoSample>> {
             right: root.join(right),
             disparity,
             density,
+            evaluation: Default::default(),
         });
     }
     if samples.is_empty() {

@@ -13,7 +13,7 @@ use serde::Deserialize;
 
 use super::walk::sorted_files_with_ext;
 use crate::error::{DataError, Result};
-use crate::sample::{GroundTruthDensity, StereoSample};
+use crate::sample::{EvaluationFiles, GroundTruthDensity, StereoSample};
 
 /// Which KITTI stereo benchmark.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,6 +53,7 @@ struct Folders {
     right: &'static str,
     occ: &'static str,
     noc: &'static str,
+    object_map: Option<&'static str>,
 }
 
 fn folders(year: KittiYear) -> Folders {
@@ -62,12 +63,14 @@ fn folders(year: KittiYear) -> Folders {
             right: "colored_1",
             occ: "disp_occ",
             noc: "disp_noc",
+            object_map: None,
         },
         KittiYear::K2015 => Folders {
             left: "image_2",
             right: "image_3",
             occ: "disp_occ_0",
             noc: "disp_noc_0",
+            object_map: Some("obj_map"),
         },
     }
 }
@@ -122,12 +125,21 @@ pub fn index_kitti(
             };
             base.join(gt_dir).join(&file_name)
         });
+        let existing = |dir: Option<&str>| {
+            dir.map(|d| base.join(d).join(&file_name))
+                .filter(|p| split != KittiSplit::Test && p.is_file())
+        };
+        let evaluation = EvaluationFiles {
+            noc_disparity: existing(Some(f.noc)),
+            object_map: existing(f.object_map),
+        };
         samples.push(StereoSample {
             name: file_name.trim_end_matches(".png").to_string(),
             right: base.join(f.right).join(&file_name),
             left,
             disparity,
             density: GroundTruthDensity::Sparse,
+            evaluation,
         });
     }
     if samples.is_empty() {
@@ -183,6 +195,12 @@ mod tests {
             Some(r.join("training/disp_noc_0/000005_10.png").as_path())
         );
         assert_eq!(val[1].density, GroundTruthDensity::Sparse);
+        // The noc map is found; the tree has no obj_map folder, so there is none.
+        assert_eq!(
+            val[1].evaluation.noc_disparity.as_deref(),
+            Some(r.join("training/disp_noc_0/000005_10.png").as_path())
+        );
+        assert_eq!(val[1].evaluation.object_map, None);
         let test =
             index_kitti(r, KittiYear::K2015, KittiSplit::Test, KittiGroundTruth::Occ).unwrap();
         assert!(test.iter().all(|s| s.disparity.is_none()));

@@ -165,6 +165,7 @@ pub fn index_sceneflow(
                     right,
                     disparity: Some(disparity),
                     density: GroundTruthDensity::Dense,
+                    evaluation: Default::default(),
                 });
             }
         }

@@ -5,6 +5,8 @@
 //!   split (`--weights` is another name for `--checkpoint`).
 //! - `ednet-eval --pred DIR --gt DIR [--max-disp 192] [--allow-missing] [--json OUT]`:
 //!   saved predictions of any method.
+//! - `ednet-eval --pred DIR --dataset kitti2015|kitti2012 --root ROOT [--split train_all]`:
+//!   saved predictions (`DIR/NNNNNN_10.png|pfm`) under the benchmark's official protocol.
 //! - `ednet-eval --submit kitti2015|kitti2012 --checkpoint PATH --root DIR --out DIR`: a
 //!   KITTI submission of the test images.
 
@@ -20,14 +22,18 @@ use ednet_backend::device::{BackendKind, inference_device};
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Split};
 use ednet_data::fs::write_output;
 use ednet_eval::config::EvalConfig;
-use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model, evaluate_predictions};
+use ednet_eval::devkit::{Benchmark, benchmark_of};
+use ednet_eval::evaluate::{
+    ModelEvalOptions, evaluate_benchmark_predictions, evaluate_model, evaluate_predictions,
+};
 use ednet_eval::report::EvalReport;
-use ednet_eval::submission::{KittiBenchmark, write_submission};
+use ednet_eval::submission::write_submission;
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig};
 
-/// Evaluate EDNet checkpoints or saved predictions with the KITTI / Scene Flow metrics
-/// (EPE, >1px, >3px, D1-all on valid pixels 0 < gt < max_disp, pooled over images).
+/// Evaluate EDNet checkpoints or saved predictions with the Scene Flow metrics (EPE,
+/// bad 1 px, bad 3 px, D1-all on valid pixels 0 < gt < max_disp, pooled over images) and,
+/// on KITTI, the devkits' official values (no cap, holes filled, D1-bg/fg or Out-Noc/All).
 #[derive(Parser)]
 #[command(name = "ednet-eval", version)]
 struct Args {
@@ -39,29 +45,35 @@ struct Args {
     /// config.toml).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Split to evaluate.
-    #[arg(long, value_parser = one_of::<Split>(&Split::NAMES), default_value = "val")]
-    split: Split,
+    /// Split to evaluate (default: val with --checkpoint, train_all with --dataset).
+    #[arg(long, value_parser = one_of::<Split>(&Split::NAMES))]
+    split: Option<Split>,
     /// Evaluate at most this many images (0 = all).
     #[arg(long, default_value_t = 0)]
     max_images: usize,
-    /// Folder of predictions (.pfm or KITTI .png), matched to --gt by relative path.
-    #[arg(long, requires = "gt", conflicts_with_all = ["checkpoint", "config", "submit"])]
+    /// Folder of predictions (.pfm or KITTI .png), matched to --gt by relative path, or with
+    /// --dataset named after the dataset's samples.
+    #[arg(long, conflicts_with_all = ["checkpoint", "config", "submit"])]
     pred: Option<PathBuf>,
     /// Folder of ground truth (.pfm or KITTI .png).
-    #[arg(long, requires = "pred")]
+    #[arg(long, requires = "pred", conflicts_with = "dataset")]
     gt: Option<PathBuf>,
+    /// With --pred: evaluate under this benchmark's official protocol (holes filled as the
+    /// devkit does, no ground-truth cap), the ground truth found under --root.
+    #[arg(long, requires_all = ["pred", "root"], value_parser = one_of::<Benchmark>(&Benchmark::NAMES))]
+    dataset: Option<Benchmark>,
     /// With --pred: count ground truth without prediction instead of failing.
     #[arg(long, requires = "pred")]
     allow_missing: bool,
-    /// Ground truth at or above this is invalid (default: the model's max_disp, 192).
+    /// Dense ground truth at or above this is invalid (default: the model's max_disp, 192);
+    /// sparse KITTI ground truth has no cap.
     #[arg(long)]
     max_disp: Option<usize>,
     /// Write a KITTI submission of the test images: kitti2015 or kitti2012.
     #[arg(long, requires_all = ["checkpoint", "root", "out"])]
     submit: Option<String>,
-    /// With --submit: the KITTI root (holding testing/).
-    #[arg(long, requires = "submit")]
+    /// With --submit or --dataset: the KITTI root (holding training/ and testing/).
+    #[arg(long)]
     root: Option<PathBuf>,
     /// With --submit: the submission folder.
     #[arg(long, requires = "submit")]
@@ -142,6 +154,15 @@ fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> 
         .with_context(|| format!("--checkpoint {}", checkpoint.display()))
 }
 
+/// The KITTI dataset of a benchmark under `root`, "all" (`disp_occ*`) as its ground truth.
+fn kitti_dataset(benchmark: Benchmark, root: PathBuf) -> DatasetSpec {
+    let ground_truth = KittiGroundTruth::Occ;
+    match benchmark {
+        Benchmark::Kitti2015 => DatasetSpec::Kitti2015 { root, ground_truth },
+        Benchmark::Kitti2012 => DatasetSpec::Kitti2012 { root, ground_truth },
+    }
+}
+
 fn run(args: Args) -> Result<()> {
     args.run_on
         .configure_cpu(0)
@@ -152,12 +173,27 @@ fn run(args: Args) -> Result<()> {
         let report = evaluate_predictions(pred, gt, max_disp, args.allow_missing)?;
         return write_outputs(&report, &args);
     }
+    if let (Some(pred), Some(benchmark)) = (&args.pred, args.dataset) {
+        let root = args.root.clone().expect("clap requires --root");
+        let split = args.split.unwrap_or(Split::TrainAll);
+        let mut samples = kitti_dataset(benchmark, root).index(split)?;
+        if args.max_images > 0 {
+            samples.truncate(args.max_images);
+        }
+        let report = evaluate_benchmark_predictions(pred, &samples, benchmark, args.allow_missing)?;
+        return write_outputs(&report, &args);
+    }
+    if args.pred.is_some() {
+        bail!("--pred needs --gt DIR or --dataset kitti2015|kitti2012 --root ROOT");
+    }
     let Some(checkpoint) = args.checkpoint.clone() else {
-        bail!("give --checkpoint PATH (with --config or --submit), or --pred DIR --gt DIR");
+        bail!(
+            "give --checkpoint PATH (with --config or --submit), or --pred DIR with --gt DIR or --dataset NAME --root ROOT"
+        );
     };
     let device = inference_device(backend)?;
     if let Some(benchmark) = &args.submit {
-        let benchmark: KittiBenchmark = benchmark.parse().map_err(anyhow::Error::msg)?;
+        let benchmark: Benchmark = benchmark.parse().map_err(anyhow::Error::msg)?;
         let root = args.root.clone().expect("clap requires --root");
         let out = args.out.clone().expect("clap requires --out");
         let model_config = match &args.config {
@@ -168,17 +204,7 @@ fn run(args: Args) -> Result<()> {
             None => EdNetConfig::default(),
         };
         let model = load_model(&checkpoint, &model_config, backend)?;
-        let dataset = match benchmark {
-            KittiBenchmark::Kitti2015 => DatasetSpec::Kitti2015 {
-                root,
-                ground_truth: KittiGroundTruth::Occ,
-            },
-            KittiBenchmark::Kitti2012 => DatasetSpec::Kitti2012 {
-                root,
-                ground_truth: KittiGroundTruth::Occ,
-            },
-        };
-        let samples = dataset.index(Split::Test)?;
+        let samples = kitti_dataset(benchmark, root).index(Split::Test)?;
         let progress = bar(samples.len());
         let written = write_submission(&model, &samples, benchmark, &out, &device, |_| {
             progress.inc(1)
@@ -192,7 +218,7 @@ fn run(args: Args) -> Result<()> {
         return Ok(());
     }
     let config = eval_config(&args, &checkpoint)?;
-    let mut samples = config.dataset.index(args.split)?;
+    let mut samples = config.dataset.index(args.split.unwrap_or(Split::Val))?;
     if args.max_images > 0 {
         samples.truncate(args.max_images);
     }
@@ -205,6 +231,7 @@ fn run(args: Args) -> Result<()> {
     let progress = bar(samples.len());
     let options = ModelEvalOptions {
         max_disp,
+        benchmark: benchmark_of(&config.dataset),
         visualize: (args.visualize > 0).then_some((args.vis_dir.as_path(), args.visualize)),
     };
     let report = evaluate_model(&model, &samples, &device, &options, |r| {

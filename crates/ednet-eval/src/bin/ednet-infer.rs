@@ -14,6 +14,7 @@ use ednet_backend::cli::{BackendArgs, one_of};
 
 use ednet_backend::device::{BackendKind, inference_device};
 use ednet_data::image_io::read_rgb;
+use ednet_eval::config::EvalConfig;
 use ednet_eval::inference::predict_pair;
 use ednet_eval::predictions::write_prediction;
 use ednet_model::weights::load_weights;
@@ -41,12 +42,13 @@ struct Args {
     /// Output prefix for one pair; output folder for folders and globs.
     #[arg(long)]
     out: PathBuf,
-    /// EDNet variant of the weights.
-    #[arg(long, value_parser = one_of::<Variant>(&Variant::NAMES), default_value = "F")]
-    variant: Variant,
-    /// Maximum disparity the network was built for (a multiple of 8).
-    #[arg(long, default_value_t = 192)]
-    max_disp: usize,
+    /// EDNet variant of the weights (default: a checkpoint directory's own, else F).
+    #[arg(long, value_parser = one_of::<Variant>(&Variant::NAMES))]
+    variant: Option<Variant>,
+    /// Maximum disparity the network was built for, a multiple of 8 (default: a checkpoint
+    /// directory's own, else 192).
+    #[arg(long)]
+    max_disp: Option<usize>,
     /// Backend (default flex) and CPU threads (default one per core).
     #[command(flatten)]
     run_on: BackendArgs,
@@ -69,11 +71,7 @@ fn run(args: Args) -> Result<()> {
         .configure_cpu(0)
         .context("setting the number of threads")?;
     let backend = args.run_on.backend_or(BackendKind::Flex);
-    let config = EdNetConfig {
-        variant: args.variant,
-        max_disp: args.max_disp,
-        ..EdNetConfig::default()
-    };
+    let config = network_config(&args)?;
     config.validate().map_err(anyhow::Error::msg)?;
     let pairs = stereo_pairs(&args.left, &args.right, &args.out)?;
     let device = inference_device(backend)?;
@@ -85,7 +83,7 @@ fn run(args: Args) -> Result<()> {
         let disparity = predict_pair(&model, &left, &right, &device)
             .with_context(|| format!("{} and {}", left_path.display(), right_path.display()))?;
         let elapsed = start.elapsed();
-        let files = write_prediction(prefix, &disparity, args.max_disp as f32)?;
+        let files = write_prediction(prefix, &disparity, config.max_disp as f32)?;
         eprintln!(
             "{} x {} pair in {:.0} ms on {backend}; wrote {}, {}, {}",
             disparity.width,
@@ -97,6 +95,37 @@ fn run(args: Args) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The network to build: a checkpoint directory's recorded `[model]` (variant, `max_disp`,
+/// `error_maps_at`), else the defaults; `--variant` / `--max-disp` override the defaults but
+/// must agree with a checkpoint's own values.
+fn network_config(args: &Args) -> Result<EdNetConfig> {
+    let recorded = args.weights.join("config.toml");
+    if !(args.weights.is_dir() && recorded.is_file()) {
+        return Ok(EdNetConfig {
+            variant: args.variant.unwrap_or_default(),
+            max_disp: args.max_disp.unwrap_or(192),
+            ..EdNetConfig::default()
+        });
+    }
+    let config = EvalConfig::load(&recorded)?.model;
+    if let Some(v) = args.variant.filter(|&v| v != config.variant) {
+        bail!(
+            "--variant {} contradicts the checkpoint: {} records model.variant = {:?}",
+            v.name(),
+            recorded.display(),
+            config.variant.name()
+        );
+    }
+    if let Some(m) = args.max_disp.filter(|&m| m != config.max_disp) {
+        bail!(
+            "--max-disp {m} contradicts the checkpoint: {} records model.max_disp = {}",
+            recorded.display(),
+            config.max_disp
+        );
+    }
+    Ok(config)
 }
 
 fn is_glob(pattern: &str) -> bool {
