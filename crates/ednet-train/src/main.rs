@@ -13,7 +13,7 @@ use ednet_backend::cpu::configure_cpu_threads;
 use ednet_eval::metrics::Metrics;
 use ednet_train::config::TrainConfig;
 use ednet_train::progress::ProgressMode;
-use ednet_train::run::{Ending, RunOptions, resume_config, train};
+use ednet_train::run::{Ending, RunOptions, resume_config, resume_config_matching, train};
 
 /// Train EDNet. The run directory receives config.toml (resolved), metrics.jsonl,
 /// curves.svg and checkpoints/{latest,best,epoch-NNNN}.
@@ -27,8 +27,9 @@ struct Args {
     #[arg(long, conflicts_with = "resume")]
     out: Option<PathBuf>,
     /// Continue the run in this directory from its latest checkpoint, with its recorded
-    /// config (plus any --set, e.g. --set train.epochs=80).
-    #[arg(long, conflicts_with = "config")]
+    /// config (plus any --set, e.g. --set train.epochs=80). With --config, that file must
+    /// resolve to the recorded config (an error lists the keys that differ).
+    #[arg(long)]
     resume: Option<PathBuf>,
     /// Start from these weights (a checkpoint directory of ours, .safetensors or a PyTorch
     /// .pth state dict); the optimiser starts fresh.
@@ -85,7 +86,11 @@ fn run(mut args: Args) -> Result<ExitCode> {
         args.overrides.push(format!("train.threads={threads}"));
     }
     let (config, run_dir) = match (&args.resume, &args.config) {
-        (Some(dir), _) => (resume_config(dir, &args.overrides)?, dir.clone()),
+        (Some(dir), None) => (resume_config(dir, &args.overrides)?, dir.clone()),
+        (Some(dir), Some(path)) => (
+            resume_config_matching(dir, path, &args.overrides)?,
+            dir.clone(),
+        ),
         (None, Some(path)) => {
             let config = TrainConfig::load(path, &args.overrides)?;
             let name = path

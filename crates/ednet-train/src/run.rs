@@ -134,6 +134,58 @@ pub fn resume_config(run_dir: &Path, overrides: &[String]) -> Result<TrainConfig
     Ok(TrainConfig::load(&path, overrides)?)
 }
 
+/// For `--config FILE --resume RUN_DIR`: the run's recorded configuration, provided that
+/// `file` (with the same `overrides`, dataset paths resolved as the run recorded them)
+/// resolves to it; otherwise an error listing the keys that differ. `train.out_dir` is not
+/// compared (the run directory is given).
+pub fn resume_config_matching(
+    run_dir: &Path,
+    file: &Path,
+    overrides: &[String],
+) -> Result<TrainConfig> {
+    let recorded = resume_config(run_dir, overrides)?;
+    let mut given = TrainConfig::load(file, overrides)?;
+    let cwd = std::env::current_dir().context("the working directory")?;
+    given.dataset = given.dataset.resolved_against(&cwd);
+    let as_value = |c: &TrainConfig| toml::Value::try_from(c).expect("a config serialises");
+    let mut differing = Vec::new();
+    differing_keys("", &as_value(&recorded), &as_value(&given), &mut differing);
+    differing.retain(|k| k != "train.out_dir");
+    if !differing.is_empty() {
+        bail!(
+            "--config {} does not match the configuration recorded in {}: {} differ \
+             (`--resume {}` alone continues with the recorded one; `--set KEY=VALUE` changes a key)",
+            file.display(),
+            RunDir::new(run_dir).config().display(),
+            differing.join(", "),
+            run_dir.display()
+        );
+    }
+    Ok(recorded)
+}
+
+/// The dotted keys whose values differ between two TOML trees (`prefix` is the path so far).
+fn differing_keys(prefix: &str, a: &toml::Value, b: &toml::Value, out: &mut Vec<String>) {
+    match (a, b) {
+        (toml::Value::Table(a), toml::Value::Table(b)) => {
+            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for key in keys {
+                let path = if prefix.is_empty() {
+                    key.clone()
+                } else {
+                    format!("{prefix}.{key}")
+                };
+                match (a.get(key), b.get(key)) {
+                    (Some(x), Some(y)) => differing_keys(&path, x, y, out),
+                    _ => out.push(path),
+                }
+            }
+        }
+        (a, b) if a != b => out.push(prefix.to_string()),
+        _ => {}
+    }
+}
+
 /// The value of the best-checkpoint metric in `m`, if it has one.
 fn best_value(metric: BestMetric, m: &Metrics) -> Option<f64> {
     match metric {

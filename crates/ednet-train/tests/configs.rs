@@ -109,3 +109,48 @@ fn the_readme_main_command_runs_the_trainer() {
     );
     assert!(config_path("smoke.toml").is_file());
 }
+
+/// `--config FILE --resume RUN_DIR`: accepted when FILE resolves to the recorded
+/// configuration (the same `--set` applied to both), refused with the differing keys
+/// otherwise.
+#[test]
+fn a_config_given_with_resume_must_match_the_recorded_one() {
+    use ednet_train::run::resume_config_matching;
+    let dir = tempfile::tempdir().unwrap();
+    let smoke = config_path("smoke.toml");
+    let overrides = ["train.epochs=3".to_string()];
+    // The run records its configuration as the trainer does: dataset paths made absolute.
+    let mut recorded = TrainConfig::load(&smoke, &overrides).unwrap();
+    let cwd = std::env::current_dir().unwrap();
+    recorded.dataset = recorded.dataset.resolved_against(&cwd);
+    std::fs::write(dir.path().join("config.toml"), recorded.to_toml()).unwrap();
+
+    let resumed = resume_config_matching(dir.path(), &smoke, &overrides).unwrap();
+    assert_eq!(resumed, recorded);
+    // A key --set changes on resume applies to both sides.
+    let more = [
+        "train.epochs=3".to_string(),
+        "train.max_steps=9".to_string(),
+    ];
+    let resumed = resume_config_matching(dir.path(), &smoke, &more).unwrap();
+    assert_eq!(resumed.train.max_steps, 9);
+    // Without the run's --set, the file differs in train.epochs; another file in more.
+    let err = resume_config_matching(dir.path(), &smoke, &[])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("train.epochs") && err.contains("config.toml"),
+        "{err}"
+    );
+    let other = dir.path().join("other.toml");
+    let text = std::fs::read_to_string(&smoke).unwrap();
+    std::fs::write(&other, format!("{text}\n[model]\nvariant = \"NS\"\n")).unwrap();
+    let err = resume_config_matching(dir.path(), &other, &overrides)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.variant"), "{err}");
+    assert!(
+        err.contains("dataset.root"),
+        "relative to another folder: {err}"
+    );
+}
