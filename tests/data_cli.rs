@@ -36,7 +36,7 @@ fn synth(layout: &str, out: &Path) {
 #[test]
 fn synth_then_check_passes_and_json_is_machine_readable() {
     let dir = tempfile::tempdir().unwrap();
-    for layout in ["sceneflow", "kitti2012", "kitti2015"] {
+    for layout in ["sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d"] {
         let root = dir.path().join(layout);
         synth(layout, &root);
         let o = ednet_data(&[
@@ -62,6 +62,30 @@ fn synth_then_check_passes_and_json_is_machine_readable() {
             .sum();
         assert_eq!(total, if layout == "sceneflow" { 5 } else { 10 });
     }
+    // The exact layouts of the two generalisation sets.
+    let m = dir.path().join("middlebury");
+    for f in [
+        "im0.png",
+        "im1.png",
+        "calib.txt",
+        "disp0GT.pfm",
+        "mask0nocc.png",
+    ] {
+        assert!(m.join("trainingH/Scene00").join(f).is_file(), "{f}");
+    }
+    assert!(m.join("testH/Scene04/calib.txt").is_file());
+    assert!(!m.join("testH/Scene04/disp0GT.pfm").exists());
+    let e = dir.path().join("eth3d");
+    assert!(e.join("two_view_training/scene_00/im0.png").is_file());
+    assert!(
+        e.join("two_view_training_gt/scene_00/disp0GT.pfm")
+            .is_file()
+    );
+    assert!(
+        e.join("two_view_training_gt/scene_00/mask0nocc.png")
+            .is_file()
+    );
+    assert!(e.join("two_view_test/scene_01/im1.png").is_file());
 }
 
 #[test]

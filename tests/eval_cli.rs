@@ -456,3 +456,103 @@ fn a_checkpoint_on_a_kitti_config_reports_what_its_saved_predictions_report() {
     }
     assert_eq!(a["density"], 100.0);
 }
+
+/// Middlebury and ETH3D: bad 2.0 / bad 1.0 and EPE on noc (`mask0nocc == 255`) and on all
+/// pixels with finite ground truth, per image then averaged over images, against a loop
+/// over the same files.
+#[test]
+fn middlebury_and_eth3d_predictions_are_averaged_over_images() {
+    let dir = tempfile::tempdir().unwrap();
+    for (layout, name, tau) in [
+        (SynthLayout::Middlebury, "middlebury", 2.0f64),
+        (SynthLayout::Eth3d, "eth3d", 1.0),
+    ] {
+        let root = dir.path().join(name);
+        write_tree(&SynthRequest {
+            layout,
+            out: root.clone(),
+            pairs: 3,
+            height: 32,
+            width: 48,
+            seed: 2,
+        })
+        .unwrap();
+        let spec = if name == "middlebury" {
+            DatasetSpec::Middlebury {
+                root: root.clone(),
+                resolution: None,
+            }
+        } else {
+            DatasetSpec::Eth3d { root: root.clone() }
+        };
+        let samples = spec.index(Split::TrainAll).unwrap();
+        assert_eq!(samples.len(), 3);
+        let pred_dir = dir.path().join(format!("{name}-pred"));
+        std::fs::create_dir_all(&pred_dir).unwrap();
+        // Per image: (bad, epe) on all and on noc, from an independent loop.
+        let mut expected = [0.0f64; 4];
+        for (k, sample) in samples.iter().enumerate() {
+            let gt = read_disparity(sample.disparity.as_ref().unwrap()).unwrap();
+            let (_, _, mask) =
+                ednet_data::image_io::read_gray8_png(sample.evaluation.noc_mask.as_ref().unwrap())
+                    .unwrap();
+            // Errors that differ per pixel and image: 0, 0.7, 1.4, ... cycling to 3.5.
+            let pred: Vec<f32> = gt
+                .data
+                .iter()
+                .enumerate()
+                .map(|(i, &g)| {
+                    if g.is_finite() {
+                        g + 0.7 * ((i + k) % 6) as f32
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            write_disparity(
+                pred_dir.join(format!("{}.pfm", sample.name)),
+                &map(gt.width, &pred),
+            )
+            .unwrap();
+            for (region, noc) in [(0, false), (2, true)] {
+                let errors: Vec<f64> = (0..gt.data.len())
+                    .filter(|&i| gt.data[i].is_finite() && (!noc || mask[i] == 255))
+                    .map(|i| f64::from((pred[i] - gt.data[i]).abs()))
+                    .collect();
+                let n = errors.len() as f64;
+                expected[region] +=
+                    100.0 * errors.iter().filter(|&&e| e > tau).count() as f64 / n / 3.0;
+                expected[region + 1] += errors.iter().sum::<f64>() / n / 3.0;
+            }
+        }
+        let out = dir.path().join(format!("{name}.json"));
+        let o = eval(&[
+            "--pred",
+            s(&pred_dir),
+            "--dataset",
+            name,
+            "--root",
+            s(&root),
+            "--json",
+            s(&out),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let j = json(&out);
+        let bad = if name == "middlebury" { "bad2" } else { "bad1" };
+        let keys = [
+            format!("{bad}_all"),
+            "epe_all".to_string(),
+            format!("{bad}_noc"),
+            "epe_noc".to_string(),
+        ];
+        for (key, want) in keys.iter().zip(expected) {
+            let got = j[key]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{name} {key}: {j}"));
+            assert!(
+                (got - want).abs() < 1e-4 * want.max(1.0),
+                "{name} {key}: {got} vs {want}"
+            );
+        }
+    }
+}

@@ -25,6 +25,8 @@ enum Layout {
     Sceneflow,
     Kitti2012,
     Kitti2015,
+    Middlebury,
+    Eth3d,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -32,6 +34,8 @@ enum CheckLayout {
     Sceneflow,
     Kitti2012,
     Kitti2015,
+    Middlebury,
+    Eth3d,
     List,
 }
 
@@ -129,6 +133,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 Layout::Sceneflow => SynthLayout::SceneFlow,
                 Layout::Kitti2012 => SynthLayout::Kitti2012,
                 Layout::Kitti2015 => SynthLayout::Kitti2015,
+                Layout::Middlebury => SynthLayout::Middlebury,
+                Layout::Eth3d => SynthLayout::Eth3d,
             };
             let report = write_tree(&SynthRequest {
                 layout,
@@ -182,6 +188,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
                         vec![("training", Split::TrainAll), ("testing", Split::Test)],
                     )
                 }
+                CheckLayout::Middlebury => (
+                    DatasetSpec::Middlebury {
+                        root,
+                        resolution: None,
+                    },
+                    vec![("training", Split::TrainAll), ("test", Split::Test)],
+                ),
+                CheckLayout::Eth3d => (
+                    DatasetSpec::Eth3d { root },
+                    vec![("training", Split::TrainAll), ("test", Split::Test)],
+                ),
                 CheckLayout::List => {
                     let Some(list) = list else {
                         bail!("--layout list needs --list FILE")

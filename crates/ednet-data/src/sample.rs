@@ -31,14 +31,16 @@ pub struct StereoSample {
 }
 
 /// The files a benchmark's evaluation reads besides the disparity ground truth (KITTI's
-/// non-occluded map and object map); each `None` where the dataset has none or the file is
-/// absent.
+/// non-occluded map and object map, Middlebury's and ETH3D's non-occlusion mask); each
+/// `None` where the dataset has none or the file is absent.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct EvaluationFiles {
     /// Ground truth of the non-occluded pixels only (KITTI `disp_noc*`).
     pub noc_disparity: Option<PathBuf>,
     /// 8-bit map whose pixels > 0 are foreground objects (KITTI 2015 `obj_map`).
     pub object_map: Option<PathBuf>,
+    /// 8-bit map that is 255 on non-occluded pixels (Middlebury / ETH3D `mask0nocc.png`).
+    pub noc_mask: Option<PathBuf>,
 }
 
 impl StereoSample {

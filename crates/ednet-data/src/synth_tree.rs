@@ -1,4 +1,4 @@
-//! Writing synthetic scenes as exact Scene Flow and KITTI dataset trees.
+//! Writing synthetic scenes as exact Scene Flow, KITTI, Middlebury 2014 and ETH3D trees.
 
 use std::path::{Path, PathBuf};
 
@@ -18,6 +18,10 @@ pub enum SynthLayout {
     Kitti2012,
     /// KITTI 2015 (`image_2/3`, `disp_occ_0`, `disp_noc_0`, `obj_map`).
     Kitti2015,
+    /// Middlebury 2014 at half resolution (`trainingH/<Scene>/`, `testH/<Scene>/`).
+    Middlebury,
+    /// ETH3D two-view (`two_view_training`, `two_view_training_gt`, `two_view_test`).
+    Eth3d,
 }
 
 /// What to generate.
@@ -53,7 +57,10 @@ pub struct SynthReport {
 /// Scene Flow: `pairs` pairs, one in five (at least one) in FlyingThings3D `TEST`, the
 /// others spread round-robin over FlyingThings3D `TRAIN`, Monkaa and Driving, in both
 /// `frames_cleanpass` and `frames_finalpass` with PFM disparities. KITTI: `pairs` training
-/// pairs (sparse `occ` / `noc` ground truth) and `pairs` test pairs.
+/// pairs (sparse `occ` / `noc` ground truth) and `pairs` test pairs. Middlebury and ETH3D:
+/// `pairs` training scenes (PFM ground truth, `inf` in the top eighth of the rows as
+/// "unknown", `mask0nocc.png` 255 / 128 / 0 for non-occluded / occluded / unknown) and
+/// `pairs` test scenes, each with a `calib.txt`.
 pub fn write_tree(req: &SynthRequest) -> Result<SynthReport> {
     if req.pairs == 0 || req.height < 8 || req.width < 8 {
         return Err(DataError::Invalid(format!(
@@ -66,6 +73,19 @@ pub fn write_tree(req: &SynthRequest) -> Result<SynthReport> {
         SynthLayout::SceneFlow => write_sceneflow(req, &mut report)?,
         SynthLayout::Kitti2012 => write_kitti(req, KittiYear::K2012, &mut report)?,
         SynthLayout::Kitti2015 => write_kitti(req, KittiYear::K2015, &mut report)?,
+        SynthLayout::Middlebury => write_scene_folders(
+            req,
+            [("trainingH", "trainingH", "Scene"), ("testH", "", "Scene")],
+            &mut report,
+        )?,
+        SynthLayout::Eth3d => write_scene_folders(
+            req,
+            [
+                ("two_view_training", "two_view_training_gt", "scene_"),
+                ("two_view_test", "", "scene_"),
+            ],
+            &mut report,
+        )?,
     }
     Ok(report)
 }
@@ -216,6 +236,94 @@ fn write_kitti(req: &SynthRequest, year: KittiYear, report: &mut SynthReport) ->
                     .map_err(|e| DataError::format(&path, e.to_string()))?;
                 report.files.push(rel.into());
             }
+            report.train_pairs += 1;
+        }
+    }
+    Ok(())
+}
+
+fn write_file(root: &Path, rel: String, bytes: &[u8], report: &mut SynthReport) -> Result<()> {
+    crate::fs::write_file_atomically(&root.join(&rel), bytes)?;
+    report.files.push(rel.into());
+    Ok(())
+}
+
+/// A Middlebury-style `calib.txt` for a `width x height` pair.
+fn calib_text(width: usize, height: usize) -> String {
+    let f = width as f32;
+    let (cx, cy) = (width as f32 / 2.0, height as f32 / 2.0);
+    format!(
+        "cam0=[{f} 0 {cx}; 0 {f} {cy}; 0 0 1]\ncam1=[{f} 0 {cx}; 0 {f} {cy}; 0 0 1]\n\
+         doffs=0\nbaseline=100\nwidth={width}\nheight={height}\nndisp=64\nvmin=0\nvmax=64\n"
+    )
+}
+
+/// Middlebury / ETH3D trees: `[(training image folder, its ground-truth folder, scene
+/// prefix), (test image folder, "", prefix)]`.
+fn write_scene_folders(
+    req: &SynthRequest,
+    folders: [(&str, &str, &str); 2],
+    report: &mut SynthReport,
+) -> Result<()> {
+    let (w, h) = (req.width, req.height);
+    for (kind, (images, gt, prefix)) in [4u64, 5].into_iter().zip(folders) {
+        for i in 0..req.pairs {
+            let pair = render(req, kind, i);
+            let scene = format!("{prefix}{i:02}");
+            write_rgb(
+                &req.out,
+                format!("{images}/{scene}/im0.png"),
+                &pair.left,
+                report,
+            )?;
+            write_rgb(
+                &req.out,
+                format!("{images}/{scene}/im1.png"),
+                &pair.right,
+                report,
+            )?;
+            let calib = calib_text(w, h);
+            write_file(
+                &req.out,
+                format!("{images}/{scene}/calib.txt"),
+                calib.as_bytes(),
+                report,
+            )?;
+            if gt.is_empty() {
+                report.test_pairs += 1;
+                continue;
+            }
+            let unknown = |i: usize| i / w < h / 8;
+            let mut disparity = pair.disparity.clone();
+            for (j, d) in disparity.data.iter_mut().enumerate() {
+                if unknown(j) {
+                    *d = f32::INFINITY;
+                }
+            }
+            let rel = format!("{gt}/{scene}/disp0GT.pfm");
+            write_disparity(req.out.join(&rel), &disparity)?;
+            report.files.push(rel.into());
+            let mask: Vec<u8> = (0..w * h)
+                .map(|j| match (unknown(j), pair.occluded[j]) {
+                    (true, _) => 0,
+                    (false, true) => 128,
+                    (false, false) => 255,
+                })
+                .collect();
+            let png = image::GrayImage::from_raw(w as u32, h as u32, mask)
+                .expect("mask matches the image size");
+            let mut bytes = Vec::new();
+            png.write_to(
+                &mut std::io::Cursor::new(&mut bytes),
+                image::ImageFormat::Png,
+            )
+            .map_err(|e| DataError::Invalid(format!("PNG encoding failed: {e}")))?;
+            write_file(
+                &req.out,
+                format!("{gt}/{scene}/mask0nocc.png"),
+                &bytes,
+                report,
+            )?;
             report.train_pairs += 1;
         }
     }

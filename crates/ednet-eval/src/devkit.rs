@@ -1,4 +1,6 @@
-//! The KITTI benchmarks' official evaluation protocols, as their devkits compute them.
+//! The benchmarks' official evaluation protocols: KITTI's as their devkits compute them,
+//! Middlebury 2014's and ETH3D's as the modern stereo repositories (RAFT-Stereo, IGEV,
+//! OpenStereo) report them.
 //!
 //! - Every ground-truth pixel > 0 counts (no `max_disp` cap).
 //! - A prediction may have holes (a KITTI PNG value of 0; a negative or non-finite PFM
@@ -10,6 +12,11 @@
 //!   pixels** of all images, for `disp_occ_0` (all) and `disp_noc_0` (noc).
 //! - KITTI 2012: outliers at 2, 3, 4, 5 px and the mean error, computed **per image and then
 //!   averaged over images**, for `disp_occ` (all) and `disp_noc` (noc).
+//! - Middlebury 2014 (bad 2.0) and ETH3D two-view (bad 1.0): the percentage of pixels with
+//!   an error above the threshold and the EPE, per image then averaged over images, on the
+//!   non-occluded pixels (`mask0nocc == 255`) and on all pixels with finite ground truth.
+//!   Predictions are taken as they are (no hole filling: a non-finite value is an infinite
+//!   error).
 
 use std::fmt::Write;
 
@@ -25,19 +32,49 @@ pub enum Benchmark {
     Kitti2015,
     /// KITTI 2012 (`data_stereo_flow`).
     Kitti2012,
+    /// Middlebury 2014 (MiddEval3), at the chosen resolution.
+    Middlebury,
+    /// ETH3D two-view.
+    Eth3d,
 }
 
 impl Benchmark {
     /// Every benchmark.
-    pub const ALL: [Benchmark; 2] = [Benchmark::Kitti2015, Benchmark::Kitti2012];
+    pub const ALL: [Benchmark; 4] = [
+        Benchmark::Kitti2015,
+        Benchmark::Kitti2012,
+        Benchmark::Middlebury,
+        Benchmark::Eth3d,
+    ];
     /// Their names, in the order of [`Benchmark::ALL`].
-    pub const NAMES: [&'static str; 2] = ["kitti2015", "kitti2012"];
+    pub const NAMES: [&'static str; 4] = ["kitti2015", "kitti2012", "middlebury", "eth3d"];
 
     /// The name used in configs and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Benchmark::Kitti2015 => "kitti2015",
             Benchmark::Kitti2012 => "kitti2012",
+            Benchmark::Middlebury => "middlebury",
+            Benchmark::Eth3d => "eth3d",
+        }
+    }
+
+    /// Whether this is a KITTI benchmark (with a devkit and a submission layout).
+    pub fn is_kitti(self) -> bool {
+        matches!(self, Benchmark::Kitti2015 | Benchmark::Kitti2012)
+    }
+
+    /// Whether holes in predictions are filled before counting (the KITTI devkits do).
+    pub fn fills_holes(self) -> bool {
+        self.is_kitti()
+    }
+
+    /// The "bad N" threshold of Middlebury (2.0 px) and ETH3D (1.0 px).
+    fn bad_threshold(self) -> Option<usize> {
+        match self {
+            Benchmark::Middlebury => Some(2),
+            Benchmark::Eth3d => Some(1),
+            _ => None,
         }
     }
 }
@@ -57,12 +94,14 @@ impl std::str::FromStr for Benchmark {
     }
 }
 
-/// The protocol of a configured dataset: KITTI 2015 and 2012 have one; Scene Flow, file
-/// lists and the mixed KITTI set (two protocols) have none.
+/// The protocol of a configured dataset: KITTI 2015 and 2012, Middlebury and ETH3D have
+/// one; Scene Flow, file lists and the mixed KITTI set (two protocols) have none.
 pub fn benchmark_of(dataset: &DatasetSpec) -> Option<Benchmark> {
     match dataset {
         DatasetSpec::Kitti2015 { .. } => Some(Benchmark::Kitti2015),
         DatasetSpec::Kitti2012 { .. } => Some(Benchmark::Kitti2012),
+        DatasetSpec::Middlebury { .. } => Some(Benchmark::Middlebury),
+        DatasetSpec::Eth3d { .. } => Some(Benchmark::Eth3d),
         _ => None,
     }
 }
@@ -155,13 +194,15 @@ pub struct RegionCounts {
 }
 
 impl RegionCounts {
-    /// The counts of `prediction` (NaN = hole, filled here) against `ground_truth` (valid
-    /// where finite and > 0), split by `foreground` when given. All are `width x height`.
+    /// The counts of `prediction` (NaN = hole, filled here when `fill`, else an infinite
+    /// error) against `ground_truth` (valid where finite and > 0), split by `foreground` when
+    /// given. All are `width x height`.
     pub fn of_image(
         prediction: &[f32],
         ground_truth: &[f32],
         foreground: Option<&[bool]>,
         width: usize,
+        fill: bool,
     ) -> Result<Self, SizeMismatch> {
         let mismatch = |n: usize| SizeMismatch {
             prediction: n,
@@ -176,7 +217,9 @@ impl RegionCounts {
             return Err(mismatch(f.len()));
         }
         let mut filled = prediction.to_vec();
-        fill_holes(&mut filled, width, prediction.len() / width);
+        if fill {
+            fill_holes(&mut filled, width, prediction.len() / width);
+        }
         let mut counts = RegionCounts {
             has_objects: foreground.is_some(),
             ..RegionCounts::default()
@@ -338,6 +381,27 @@ impl BenchmarkReport {
                 m.insert("density".into(), json!(density));
                 m
             }
+            Benchmark::Middlebury | Benchmark::Eth3d => {
+                let tau = self.benchmark.bad_threshold().expect("a bad-N benchmark");
+                let mut m = Map::new();
+                for (region, pick) in [("noc", true), ("all", false)] {
+                    let counts: Vec<ErrorCounts> = self
+                        .images
+                        .iter()
+                        .filter_map(|i| if pick { i.noc } else { Some(i.all) })
+                        .map(|c| c.all())
+                        .collect();
+                    let bad = mean(counts.iter().map(|c| percent(c.over[tau - 1], c.pixels)));
+                    let epe = mean(
+                        counts
+                            .iter()
+                            .map(|c| (c.pixels > 0).then(|| c.error_sum / c.pixels as f64)),
+                    );
+                    m.insert(format!("bad{tau}_{region}"), json!(bad));
+                    m.insert(format!("epe_{region}"), json!(epe));
+                }
+                m
+            }
         }
     }
 
@@ -420,7 +484,7 @@ mod tests {
     }
 
     fn image(name: &str, pred: &[f32], gt: &[f32], fg: Option<&[bool]>) -> BenchmarkImage {
-        let all = RegionCounts::of_image(pred, gt, fg, pred.len()).unwrap();
+        let all = RegionCounts::of_image(pred, gt, fg, pred.len(), true).unwrap();
         BenchmarkImage {
             name: name.into(),
             all,
@@ -485,8 +549,14 @@ mod tests {
         // Avg 3. Image b (ground truth 300, no cap): error 2.5 -> 100, 0, 0, 0 %, Avg 2.5.
         let mut a = image("a", &[10.0, 12.5, 13.5, 16.0], &[10.0; 4], None);
         a.noc = Some(
-            RegionCounts::of_image(&[10.0, 12.5, 13.5, 16.0], &[10.0, 10.0, 0.0, 0.0], None, 4)
-                .unwrap(),
+            RegionCounts::of_image(
+                &[10.0, 12.5, 13.5, 16.0],
+                &[10.0, 10.0, 0.0, 0.0],
+                None,
+                4,
+                true,
+            )
+            .unwrap(),
         );
         let mut b = image("b", &[302.5], &[300.0], None);
         b.noc = Some(b.all);
@@ -514,14 +584,55 @@ mod tests {
         // truth and does not count towards density.
         let gt = [5.0, 5.0, 5.0, 5.0, 0.0];
         let pred = [H, 5.0, H, 7.0, H];
-        let counts = RegionCounts::of_image(&pred, &gt, None, 5).unwrap();
+        let counts = RegionCounts::of_image(&pred, &gt, None, 5, true).unwrap();
         let all = counts.all();
         assert_eq!(all.pixels, 4);
         assert!(close(all.error_sum, 2.0));
         assert_eq!(counts.valid_predictions, 2);
         assert!(close(counts.density().unwrap(), 50.0));
         // A hole counted as a prediction of 0 would have given errors 5 + 5.
-        assert!(RegionCounts::of_image(&pred, &gt, Some(&[true]), 5).is_err());
+        assert!(RegionCounts::of_image(&pred, &gt, Some(&[true]), 5, true).is_err());
+    }
+
+    #[test]
+    fn middlebury_and_eth3d_average_bad_n_and_epe_over_images_without_filling() {
+        // Image a: finite ground truth at 4 pixels (the fifth is unknown, inf), errors 0, 1.5,
+        // 2.5, 4; noc = the first two. Image b: one pixel, error 0.5, non-occluded.
+        let gt_a = [10.0, 20.0, 30.0, 40.0, f32::INFINITY];
+        let pred_a = [10.0, 21.5, 27.5, 44.0, 3.0];
+        let noc_a = [10.0, 20.0, H, H, H];
+        let make = |benchmark| {
+            let a = BenchmarkImage {
+                name: "a".into(),
+                all: RegionCounts::of_image(&pred_a, &gt_a, None, 5, false).unwrap(),
+                noc: Some(RegionCounts::of_image(&pred_a, &noc_a, None, 5, false).unwrap()),
+            };
+            let b_counts = RegionCounts::of_image(&[5.5], &[5.0], None, 1, false).unwrap();
+            let b = BenchmarkImage {
+                name: "b".into(),
+                all: b_counts,
+                noc: Some(b_counts),
+            };
+            BenchmarkReport {
+                benchmark,
+                images: vec![a, b],
+            }
+            .values()
+        };
+        let m = make(Benchmark::Middlebury);
+        // bad 2.0: a 2 of 4 = 50 %, b 0 % -> 25 %; pooled would be 2 of 5 = 40 %.
+        assert!(close(value(&m, "bad2_all"), 25.0));
+        assert!(close(value(&m, "epe_all"), (8.0 / 4.0 + 0.5) / 2.0));
+        assert!(close(value(&m, "bad2_noc"), 0.0));
+        assert!(close(value(&m, "epe_noc"), (0.75 + 0.5) / 2.0));
+        let e = make(Benchmark::Eth3d);
+        // bad 1.0: a 3 of 4 = 75 %, b 0 % -> 37.5 %; noc: a 1 of 2 = 50 % -> 25 %.
+        assert!(close(value(&e, "bad1_all"), 37.5));
+        assert!(close(value(&e, "bad1_noc"), 25.0));
+        // A hole is an infinite error here, not filled.
+        let hole = RegionCounts::of_image(&[H, 5.0], &[5.0, 5.0], None, 2, false).unwrap();
+        assert_eq!(hole.all().error_sum, f64::INFINITY);
+        assert!(close(hole.density().unwrap(), 50.0));
     }
 
     #[test]

@@ -155,9 +155,8 @@ pub fn evaluate_model(
         let time_ms = start.elapsed().as_secs_f64() * 1000.0;
         check_sizes(&prediction, &sample.name, &gt, gt_path)?;
         if let Some(report) = &mut benchmark {
-            report
-                .images
-                .push(benchmark_image(sample, &prediction, &gt, gt_path)?);
+            let image = benchmark_image(report.benchmark, sample, &prediction, &gt, gt_path)?;
+            report.images.push(image);
         }
         if let Some((dir, n)) = options.visualize
             && i < n
@@ -169,7 +168,7 @@ pub fn evaluate_model(
             &sample.name,
             &prediction,
             &gt,
-            ground_truth_cap(sample, options.max_disp),
+            ground_truth_cap(sample, options.max_disp, options.benchmark.is_some()),
             Some(time_ms),
             &mut total,
         );
@@ -186,17 +185,20 @@ pub fn evaluate_model(
 }
 
 /// The ground-truth cap of a sample: `max_disp` for dense ground truth (the Scene Flow
-/// papers' `0 < gt < max_disp`), none for sparse (KITTI) ground truth.
-pub fn ground_truth_cap(sample: &StereoSample, max_disp: f32) -> f32 {
+/// papers' `0 < gt < max_disp`), none for sparse (KITTI) ground truth or under a benchmark's
+/// official protocol (`official`).
+pub fn ground_truth_cap(sample: &StereoSample, max_disp: f32, official: bool) -> f32 {
     match sample.density {
-        GroundTruthDensity::Dense => max_disp,
-        GroundTruthDensity::Sparse => f32::INFINITY,
+        GroundTruthDensity::Dense if !official => max_disp,
+        _ => f32::INFINITY,
     }
 }
 
 /// One image under a benchmark's protocol: `prediction` (NaN = hole) against the sample's
-/// ground truth `gt` (read from `gt_path`), its noc map and its object map when it has them.
+/// ground truth `gt` (read from `gt_path`), its noc map (or non-occlusion mask) and its
+/// object map when it has them.
 fn benchmark_image(
+    benchmark: Benchmark,
     sample: &StereoSample,
     prediction: &DisparityMap,
     gt: &DisparityMap,
@@ -218,16 +220,39 @@ fn benchmark_image(
         None => None,
     };
     let region = |map: &DisparityMap| {
-        RegionCounts::of_image(&prediction.data, &map.data, foreground.as_deref(), gt.width)
-            .unwrap_or_else(|SizeMismatch { .. }| unreachable!("sizes were checked"))
+        RegionCounts::of_image(
+            &prediction.data,
+            &map.data,
+            foreground.as_deref(),
+            gt.width,
+            benchmark.fills_holes(),
+        )
+        .unwrap_or_else(|SizeMismatch { .. }| unreachable!("sizes were checked"))
     };
-    let noc = match &sample.evaluation.noc_disparity {
-        Some(path) => {
+    let noc = match (
+        &sample.evaluation.noc_disparity,
+        &sample.evaluation.noc_mask,
+    ) {
+        (Some(path), _) => {
             let noc = read_disparity(path)?;
             check_sizes(&noc, &path.display().to_string(), gt, gt_path)?;
             Some(region(&noc))
         }
-        None => None,
+        (None, Some(path)) => {
+            let (width, height, mask) = read_gray8_png(path)?;
+            let noc = DisparityMap {
+                width,
+                height,
+                data: mask
+                    .iter()
+                    .zip(&gt.data)
+                    .map(|(&m, &d)| if m == 255 { d } else { f32::NAN })
+                    .collect(),
+            };
+            check_sizes(&noc, &path.display().to_string(), gt, gt_path)?;
+            Some(region(&noc))
+        }
+        (None, None) => None,
     };
     Ok(BenchmarkImage {
         name: sample.name.clone(),
@@ -252,8 +277,8 @@ fn read_prediction_with_holes(path: &Path) -> Result<DisparityMap, EvalError> {
 }
 
 /// Evaluates the predictions under `pred_dir`, named after the samples (`NAME.pfm` or
-/// `NAME.png`; the PFM where both exist), under `benchmark`'s protocol: holes filled as the
-/// devkit does, no ground-truth cap. A sample without prediction is an error, or with
+/// `NAME.png`; the PFM where both exist), under `benchmark`'s protocol: no ground-truth cap,
+/// holes filled as the KITTI devkits do (on KITTI only). A sample without prediction is an error, or with
 /// `allow_missing` is listed in [`EvalReport::missing`] and left out.
 pub fn evaluate_benchmark_predictions(
     pred_dir: &Path,
@@ -289,14 +314,16 @@ pub fn evaluate_benchmark_predictions(
         let gt = read_disparity(gt_path)?;
         let prediction = read_prediction_with_holes(&pred_path)?;
         check_sizes(&prediction, &pred_path.display().to_string(), &gt, gt_path)?;
-        let image = benchmark_image(sample, &prediction, &gt, gt_path)?;
+        let image = benchmark_image(benchmark, sample, &prediction, &gt, gt_path)?;
         let mut filled = prediction;
-        fill_holes(&mut filled.data, gt.width, gt.height);
+        if benchmark.fills_holes() {
+            fill_holes(&mut filled.data, gt.width, gt.height);
+        }
         report.per_image.push(image_result(
             &sample.name,
             &filled,
             &gt,
-            ground_truth_cap(sample, f32::INFINITY),
+            f32::INFINITY,
             None,
             &mut total,
         ));

@@ -14,12 +14,13 @@ use crate::devkit::Benchmark;
 use crate::evaluate::EvalError;
 use crate::predictions::for_kitti_png;
 
-/// Where the prediction for the test image named `name` (`NNNNNN_10`) goes under `out`.
+/// Where the prediction for the test image named `name` (`NNNNNN_10`) goes under `out`
+/// (KITTI 2015: `disp_0/`; KITTI 2012: flat).
 pub fn submission_file(out: &Path, benchmark: Benchmark, name: &str) -> PathBuf {
     let file = format!("{name}.png");
     match benchmark {
         Benchmark::Kitti2015 => out.join("disp_0").join(file),
-        Benchmark::Kitti2012 => out.join(file),
+        _ => out.join(file),
     }
 }
 
@@ -33,6 +34,12 @@ pub fn write_submission(
     device: &Device,
     mut on_image: impl FnMut(&Path),
 ) -> Result<Vec<PathBuf>, EvalError> {
+    if !benchmark.is_kitti() {
+        return Err(EvalError::Empty(format!(
+            "no submission layout for {}: --submit takes kitti2015 or kitti2012",
+            benchmark.name()
+        )));
+    }
     if samples.is_empty() {
         return Err(EvalError::Empty("the test split has no samples".into()));
     }

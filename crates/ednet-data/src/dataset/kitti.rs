@@ -132,6 +132,7 @@ pub fn index_kitti(
         let evaluation = EvaluationFiles {
             noc_disparity: existing(Some(f.noc)),
             object_map: existing(f.object_map),
+            noc_mask: None,
         };
         samples.push(StereoSample {
             name: file_name.trim_end_matches(".png").to_string(),

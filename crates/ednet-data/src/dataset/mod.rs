@@ -6,12 +6,14 @@
 
 mod file_list;
 mod kitti;
+mod middlebury;
 mod sceneflow;
 mod spec;
 mod walk;
 
 pub use file_list::index_file_list;
 pub use kitti::{KittiGroundTruth, KittiSplit, KittiYear, index_kitti, is_kitti_validation_id};
+pub use middlebury::{MiddleburyResolution, index_eth3d, index_middlebury, middlebury_resolution};
 pub use sceneflow::{Pass, SceneFlowSplit, SceneFlowSubset, index_sceneflow, read_exclusion_list};
 pub use spec::{DatasetSpec, Split};
 

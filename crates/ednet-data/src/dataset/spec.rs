@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::{
-    KittiGroundTruth, KittiSplit, KittiYear, Pass, SceneFlowSplit, index_file_list, index_kitti,
-    index_sceneflow, read_exclusion_list,
+    KittiGroundTruth, KittiSplit, KittiYear, MiddleburyResolution, Pass, SceneFlowSplit,
+    index_eth3d, index_file_list, index_kitti, index_middlebury, index_sceneflow,
+    read_exclusion_list,
 };
 use crate::error::{DataError, Result};
 use crate::sample::StereoSample;
@@ -86,6 +87,20 @@ pub enum DatasetSpec {
         #[serde(default)]
         ground_truth: KittiGroundTruth,
     },
+    /// Middlebury 2014 (MiddEval3); `root` holds `trainingQ|H|F` and `testQ|H|F`.
+    Middlebury {
+        /// Dataset root.
+        root: PathBuf,
+        /// `"Q"`, `"H"` or `"F"` (default: the one present under `root`, else H).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        resolution: Option<MiddleburyResolution>,
+    },
+    /// ETH3D two-view; `root` holds `two_view_training`, `two_view_training_gt`,
+    /// `two_view_test`.
+    Eth3d {
+        /// Dataset root.
+        root: PathBuf,
+    },
     /// File lists, one per split, relative to `root`.
     List {
         /// Root that the listed paths are relative to.
@@ -140,6 +155,11 @@ impl DatasetSpec {
                 root_2015: fix(root_2015),
                 ground_truth: *ground_truth,
             },
+            DatasetSpec::Middlebury { root, resolution } => DatasetSpec::Middlebury {
+                root: fix(root),
+                resolution: *resolution,
+            },
+            DatasetSpec::Eth3d { root } => DatasetSpec::Eth3d { root: fix(root) },
             DatasetSpec::List {
                 root,
                 train,
@@ -202,6 +222,10 @@ impl DatasetSpec {
                 samples.append(&mut more);
                 Ok(samples)
             }
+            DatasetSpec::Middlebury { root, resolution } => {
+                index_middlebury(root, *resolution, split == Split::Test)
+            }
+            DatasetSpec::Eth3d { root } => index_eth3d(root, split == Split::Test),
             DatasetSpec::List {
                 root,
                 train,

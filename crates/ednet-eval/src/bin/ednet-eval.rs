@@ -5,8 +5,9 @@
 //!   split (`--weights` is another name for `--checkpoint`).
 //! - `ednet-eval --pred DIR --gt DIR [--max-disp 192] [--allow-missing] [--json OUT]`:
 //!   saved predictions of any method.
-//! - `ednet-eval --pred DIR --dataset kitti2015|kitti2012 --root ROOT [--split train_all]`:
-//!   saved predictions (`DIR/NNNNNN_10.png|pfm`) under the benchmark's official protocol.
+//! - `ednet-eval --pred DIR --dataset kitti2015|kitti2012|middlebury|eth3d --root ROOT
+//!   [--split train_all] [--resolution Q|H|F]`: saved predictions (`DIR/NNNNNN_10.png|pfm`,
+//!   `DIR/<Scene>.pfm`) under the benchmark's official protocol.
 //! - `ednet-eval --submit kitti2015|kitti2012 --checkpoint PATH --root DIR --out DIR`: a
 //!   KITTI submission of the test images.
 
@@ -19,7 +20,7 @@ use ednet_backend::cli::{BackendArgs, one_of};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use ednet_backend::device::{BackendKind, inference_device};
-use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Split};
+use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, MiddleburyResolution, Split};
 use ednet_data::fs::write_output;
 use ednet_eval::config::EvalConfig;
 use ednet_eval::devkit::{Benchmark, benchmark_of};
@@ -58,10 +59,13 @@ struct Args {
     /// Folder of ground truth (.pfm or KITTI .png).
     #[arg(long, requires = "pred", conflicts_with = "dataset")]
     gt: Option<PathBuf>,
-    /// With --pred: evaluate under this benchmark's official protocol (holes filled as the
-    /// devkit does, no ground-truth cap), the ground truth found under --root.
+    /// With --pred: evaluate under this benchmark's official protocol (no ground-truth cap;
+    /// on KITTI, holes filled as the devkit does), the ground truth found under --root.
     #[arg(long, requires_all = ["pred", "root"], value_parser = one_of::<Benchmark>(&Benchmark::NAMES))]
     dataset: Option<Benchmark>,
+    /// With --dataset middlebury: Q, H or F (default: the one present under --root, else H).
+    #[arg(long, requires = "dataset", value_parser = one_of::<MiddleburyResolution>(&MiddleburyResolution::NAMES))]
+    resolution: Option<MiddleburyResolution>,
     /// With --pred: count ground truth without prediction instead of failing.
     #[arg(long, requires = "pred")]
     allow_missing: bool,
@@ -72,7 +76,7 @@ struct Args {
     /// Write a KITTI submission of the test images: kitti2015 or kitti2012.
     #[arg(long, requires_all = ["checkpoint", "root", "out"])]
     submit: Option<String>,
-    /// With --submit or --dataset: the KITTI root (holding training/ and testing/).
+    /// With --submit or --dataset: the dataset root (KITTI: holding training/ and testing/).
     #[arg(long)]
     root: Option<PathBuf>,
     /// With --submit: the submission folder.
@@ -154,12 +158,19 @@ fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> 
         .with_context(|| format!("--checkpoint {}", checkpoint.display()))
 }
 
-/// The KITTI dataset of a benchmark under `root`, "all" (`disp_occ*`) as its ground truth.
-fn kitti_dataset(benchmark: Benchmark, root: PathBuf) -> DatasetSpec {
+/// The dataset of a benchmark under `root` (KITTI with "all", `disp_occ*`, as its ground
+/// truth; Middlebury at `resolution`).
+fn benchmark_dataset(
+    benchmark: Benchmark,
+    root: PathBuf,
+    resolution: Option<MiddleburyResolution>,
+) -> DatasetSpec {
     let ground_truth = KittiGroundTruth::Occ;
     match benchmark {
         Benchmark::Kitti2015 => DatasetSpec::Kitti2015 { root, ground_truth },
         Benchmark::Kitti2012 => DatasetSpec::Kitti2012 { root, ground_truth },
+        Benchmark::Middlebury => DatasetSpec::Middlebury { root, resolution },
+        Benchmark::Eth3d => DatasetSpec::Eth3d { root },
     }
 }
 
@@ -176,7 +187,7 @@ fn run(args: Args) -> Result<()> {
     if let (Some(pred), Some(benchmark)) = (&args.pred, args.dataset) {
         let root = args.root.clone().expect("clap requires --root");
         let split = args.split.unwrap_or(Split::TrainAll);
-        let mut samples = kitti_dataset(benchmark, root).index(split)?;
+        let mut samples = benchmark_dataset(benchmark, root, args.resolution).index(split)?;
         if args.max_images > 0 {
             samples.truncate(args.max_images);
         }
@@ -184,7 +195,9 @@ fn run(args: Args) -> Result<()> {
         return write_outputs(&report, &args);
     }
     if args.pred.is_some() {
-        bail!("--pred needs --gt DIR or --dataset kitti2015|kitti2012 --root ROOT");
+        bail!(
+            "--pred needs --gt DIR, or --dataset kitti2015|kitti2012|middlebury|eth3d --root ROOT"
+        );
     }
     let Some(checkpoint) = args.checkpoint.clone() else {
         bail!(
@@ -204,7 +217,13 @@ fn run(args: Args) -> Result<()> {
             None => EdNetConfig::default(),
         };
         let model = load_model(&checkpoint, &model_config, backend)?;
-        let samples = kitti_dataset(benchmark, root).index(Split::Test)?;
+        if !benchmark.is_kitti() {
+            bail!(
+                "--submit {}: only kitti2015 and kitti2012 have a submission layout here",
+                benchmark.name()
+            );
+        }
+        let samples = benchmark_dataset(benchmark, root, None).index(Split::Test)?;
         let progress = bar(samples.len());
         let written = write_submission(&model, &samples, benchmark, &out, &device, |_| {
             progress.inc(1)
