@@ -154,3 +154,31 @@ fn a_config_given_with_resume_must_match_the_recorded_one() {
         "relative to another folder: {err}"
     );
 }
+
+/// The ablation configs are `sceneflow.toml` with their variant, 10 epochs and one
+/// validation at the end.
+#[test]
+fn the_ablation_configs_are_the_sceneflow_recipe_for_ten_epochs() {
+    let reference = TrainConfig::load(&config_path("sceneflow.toml"), &[]).unwrap();
+    for variant in ednet_model::Variant::ALL {
+        let file = format!("ablation/{}.toml", variant.name().to_ascii_lowercase());
+        let mut config = TrainConfig::load(&config_path(&file), &[]).unwrap();
+        assert_eq!(config.model.variant, variant, "{file}");
+        assert_eq!(config.train.epochs, 10, "{file}");
+        assert_eq!(config.validation.every_epochs, 10, "{file}");
+        config.model.variant = reference.model.variant;
+        config.train.epochs = reference.train.epochs;
+        config.validation.every_epochs = reference.validation.every_epochs;
+        // Dataset paths are relative to each file: both name datasets/sceneflow.
+        let canonical = |c: &TrainConfig| match &c.dataset {
+            DatasetSpec::Sceneflow { root, .. } => root
+                .components()
+                .filter(|c| c.as_os_str() != "..")
+                .collect::<PathBuf>(),
+            other => panic!("{other:?}"),
+        };
+        assert!(canonical(&config).ends_with("datasets/sceneflow"), "{file}");
+        config.dataset = reference.dataset.clone();
+        assert_eq!(config, reference, "{file}");
+    }
+}
