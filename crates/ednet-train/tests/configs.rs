@@ -86,6 +86,23 @@ fn kitti_fine_tuning_trains_on_sparse_ground_truth() {
             .join("checkpoints/best/model.safetensors")
             .is_file()
     );
+    // The validation line carries the devkit's values, as `ednet-eval --checkpoint` reports
+    // them (the object map gives foreground and background; noc is there too).
+    let log = std::fs::read_to_string(run.path().join("metrics.jsonl")).unwrap();
+    let validation: serde_json::Value = log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .find(|v| v.get("pixels").is_some())
+        .expect("a validation line");
+    assert_eq!(validation["benchmark"], "kitti2015", "{validation}");
+    for key in ["d1_bg", "d1_fg", "d1_all", "epe", "density"] {
+        assert!(validation[key].is_number(), "{key}: {validation}");
+        assert!(
+            validation["noc"][key].is_number(),
+            "noc {key}: {validation}"
+        );
+    }
+    assert_eq!(validation["density"], 100.0);
 }
 
 /// The README's first set-up command, `cargo run --release -p ednet-train -- --config
