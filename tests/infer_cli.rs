@@ -248,16 +248,21 @@ fn a_checkpoint_directory_brings_its_own_network_configuration() {
     )
     .unwrap();
     let prefix = dir.path().join("pred");
-    let o = infer(&[
-        "--weights",
-        checkpoint.to_str().unwrap(),
-        "--left",
-        &left,
-        "--right",
-        &right,
-        "--out",
-        prefix.to_str().unwrap(),
-    ]);
+    let run = |flags: &[&str]| {
+        let mut args = vec![
+            "--weights",
+            checkpoint.to_str().unwrap(),
+            "--left",
+            &left,
+            "--right",
+            &right,
+            "--out",
+            prefix.to_str().unwrap(),
+        ];
+        args.extend_from_slice(flags);
+        infer(&args)
+    };
+    let o = run(&[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ours = read_disparity(dir.path().join("pred.pfm")).unwrap();
     let expected = ednet_eval::inference::predict_pair(
@@ -289,18 +294,7 @@ fn a_checkpoint_directory_brings_its_own_network_configuration() {
         ("--variant", "F", ["--variant F", "\"NS\""]),
         ("--max-disp", "96", ["--max-disp 96", "max_disp = 192"]),
     ] {
-        let o = infer(&[
-            "--weights",
-            checkpoint.to_str().unwrap(),
-            "--left",
-            &left,
-            "--right",
-            &right,
-            "--out",
-            prefix.to_str().unwrap(),
-            flag,
-            value,
-        ]);
+        let o = run(&[flag, value]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{flag} {value} accepted");
         for name in names {

@@ -220,21 +220,9 @@ fn write_kitti(req: &SynthRequest, year: KittiYear, report: &mut SynthReport) ->
             }
             if year == KittiYear::K2015 {
                 // Foreground objects are every layer in front of the background.
+                let gray = pair.layer.clone();
                 let rel = format!("{base}/obj_map/{name}");
-                let gray: Vec<u8> = pair
-                    .layer
-                    .iter()
-                    .map(|&k| if k > 0 { k } else { 0 })
-                    .collect();
-                let img = image::GrayImage::from_raw(req.width as u32, req.height as u32, gray)
-                    .expect("layer map matches the image size");
-                let path = req.out.join(&rel);
-                if let Some(parent) = path.parent() {
-                    std::fs::create_dir_all(parent).map_err(|e| DataError::io(parent, e))?;
-                }
-                img.save(&path)
-                    .map_err(|e| DataError::format(&path, e.to_string()))?;
-                report.files.push(rel.into());
+                write_gray_png(req, rel, gray, report)?;
             }
             report.train_pairs += 1;
         }
@@ -246,6 +234,24 @@ fn write_file(root: &Path, rel: String, bytes: &[u8], report: &mut SynthReport) 
     crate::fs::write_file_atomically(&root.join(&rel), bytes)?;
     report.files.push(rel.into());
     Ok(())
+}
+
+/// Writes a `req.width x req.height` 8-bit greyscale PNG (object maps, occlusion masks).
+fn write_gray_png(
+    req: &SynthRequest,
+    rel: String,
+    values: Vec<u8>,
+    report: &mut SynthReport,
+) -> Result<()> {
+    let png = image::GrayImage::from_raw(req.width as u32, req.height as u32, values)
+        .expect("a map of the image's size");
+    let mut bytes = Vec::new();
+    png.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| DataError::Invalid(format!("PNG encoding failed: {e}")))?;
+    write_file(&req.out, rel, &bytes, report)
 }
 
 /// A Middlebury-style `calib.txt` for a `width x height` pair.
