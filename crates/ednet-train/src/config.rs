@@ -257,6 +257,14 @@ impl TrainConfig {
         } else {
             let mut doc: toml::Table =
                 toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
+            // `--set schedule.KEY=...` on a file without `[schedule]` changes the default
+            // schedule (whose `kind` the file does not name), unless it names another kind.
+            let sets = |prefix: &str| overrides.iter().any(|o| o.trim_start().starts_with(prefix));
+            if !doc.contains_key("schedule") && sets("schedule.") && !sets("schedule.kind") {
+                let default = toml::Value::try_from(Schedule::sceneflow())
+                    .expect("the default schedule serialises");
+                doc.insert("schedule".into(), default);
+            }
             for o in overrides {
                 apply_override(&mut doc, o)?;
             }

@@ -165,6 +165,31 @@ mod tests {
         assert_eq!(parsed.warmup_steps(), 10);
         let parsed: Schedule = toml::from_str("kind = \"constant\"\nlr = 1e-4").unwrap();
         assert_eq!(parsed, Schedule::kitti());
+        // `--set schedule.warmup_steps=N` on a config without [schedule] changes the default.
+        let config = crate::config::TrainConfig::parse(
+            "[dataset]\nkind = \"sceneflow\"\nroot = \"x\"\n",
+            std::path::Path::new("minimal.toml"),
+            std::path::Path::new("."),
+            &["schedule.warmup_steps=7".to_string()],
+        )
+        .unwrap();
+        let mut expected = Schedule::sceneflow();
+        if let Schedule::MultiStep { warmup_steps, .. } = &mut expected {
+            *warmup_steps = 7;
+        }
+        assert_eq!(config.schedule, expected);
+        // Naming another kind starts from nothing but what is set.
+        let config = crate::config::TrainConfig::parse(
+            "[dataset]\nkind = \"sceneflow\"\nroot = \"x\"\n",
+            std::path::Path::new("minimal.toml"),
+            std::path::Path::new("."),
+            &[
+                "schedule.kind=\"constant\"".to_string(),
+                "schedule.lr=1e-4".to_string(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(config.schedule, Schedule::kitti());
     }
 
     #[test]
