@@ -180,6 +180,11 @@ pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> Option<String> {
 /// without an adapter panic on their device thread; the panic is caught (and silenced) here
 /// and turned into an error.
 fn probe(kind: BackendKind, device: &Device) -> Result<(), BackendError> {
+    // One probe at a time: two probes swapping the panic hook concurrently would leave the
+    // silent hook installed for good, and every later panic message (a failing test's
+    // included) would be lost.
+    static HOOK_SWAP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _swap = HOOK_SWAP.lock().unwrap_or_else(|e| e.into_inner());
     let previous_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     let device_for_probe = device.clone();
@@ -212,28 +217,34 @@ pub fn initialisation_device() -> Option<Device> {
     None
 }
 
-/// What a GPU backend runs on, for users to see: the adapter that wgpu's default choice
-/// (high performance) picks, with its type and graphics API. `None` for the CPU backends.
+/// The adapter that wgpu's default choice (high performance) picks for `kind` (`Vulkan`: among
+/// the Vulkan adapters only), or `None` when there is none.
+#[cfg(feature = "wgpu")]
+fn adapter_info(kind: BackendKind) -> Option<burn::tensor::wgpu::wgpu::AdapterInfo> {
+    use burn::tensor::wgpu::wgpu;
+    let backends = if kind == BackendKind::Vulkan {
+        wgpu::Backends::VULKAN
+    } else {
+        wgpu::Backends::all()
+    };
+    let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle();
+    descriptor.backends = backends;
+    let instance = wgpu::Instance::new(descriptor);
+    let options = wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        ..wgpu::RequestAdapterOptions::default()
+    };
+    let adapter = futures_lite::future::block_on(instance.request_adapter(&options)).ok()?;
+    Some(adapter.get_info())
+}
+
+/// What a GPU backend runs on, for users to see: the adapter wgpu picks, with its type and
+/// graphics API. `None` for the CPU backends.
 pub fn describe_gpu(kind: BackendKind) -> Option<String> {
     match kind {
         #[cfg(feature = "wgpu")]
         BackendKind::Wgpu | BackendKind::Vulkan => {
-            use burn::tensor::wgpu::wgpu;
-            let backends = if kind == BackendKind::Vulkan {
-                wgpu::Backends::VULKAN
-            } else {
-                wgpu::Backends::all()
-            };
-            let mut descriptor = wgpu::InstanceDescriptor::new_without_display_handle();
-            descriptor.backends = backends;
-            let instance = wgpu::Instance::new(descriptor);
-            let options = wgpu::RequestAdapterOptions {
-                power_preference: wgpu::PowerPreference::HighPerformance,
-                ..wgpu::RequestAdapterOptions::default()
-            };
-            let adapter =
-                futures_lite::future::block_on(instance.request_adapter(&options)).ok()?;
-            let info = adapter.get_info();
+            let info = adapter_info(kind)?;
             Some(format!(
                 "{} ({:?}, {:?}, driver {} {})",
                 info.name, info.device_type, info.backend, info.driver, info.driver_info
@@ -241,6 +252,28 @@ pub fn describe_gpu(kind: BackendKind) -> Option<String> {
         }
         BackendKind::Cuda => Some("CUDA device 0 (see nvidia-smi for its name)".into()),
         _ => None,
+    }
+}
+
+/// Once per process, before a wgpu backend's first operation: on a software device (an
+/// adapter of type CPU, such as Mesa's lavapipe) CubeCL's autotuning is cut to its minimum
+/// (see [`crate::autotune`]), and the user is told so on stderr.
+#[allow(unused_variables)]
+fn prepare_gpu(kind: BackendKind) {
+    #[cfg(feature = "wgpu")]
+    if matches!(kind, BackendKind::Wgpu | BackendKind::Vulkan) {
+        static PREPARED: std::sync::Once = std::sync::Once::new();
+        PREPARED.call_once(|| {
+            use burn::tensor::wgpu::wgpu::DeviceType;
+            let software = adapter_info(kind).is_some_and(|i| i.device_type == DeviceType::Cpu);
+            if crate::autotune::configure(software) {
+                eprintln!(
+                    "{kind}: software device: CubeCL's autotuning cut to one timed sample per \
+                     candidate kernel (set {}=1 to keep CubeCL's settings)",
+                    crate::autotune::FULL_AUTOTUNE_VARIABLE
+                );
+            }
+        });
     }
 }
 
@@ -258,6 +291,7 @@ fn announce(kind: BackendKind) {
 
 /// A working device of backend `kind` for inference.
 pub fn inference_device(kind: BackendKind) -> Result<Device, BackendError> {
+    prepare_gpu(kind);
     let device = raw_device(kind)?;
     probe(kind, &device)?;
     announce(kind);
@@ -280,6 +314,7 @@ pub fn training_devices(kind: BackendKind, count: usize) -> Result<Vec<Device>, 
     if !kind.can_train() {
         return Err(BackendError::CannotTrain(kind));
     }
+    prepare_gpu(kind);
     (0..count.max(1))
         .map(|i| {
             let device = if count > 1 {
@@ -297,6 +332,33 @@ pub fn training_devices(kind: BackendKind, count: usize) -> Result<Vec<Device>, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Probes swap the panic hook; concurrent probes (parallel tests, data-parallel devices)
+    /// once left the silent hook installed, so a failing test's panic message was lost.
+    #[cfg(feature = "flex")]
+    #[test]
+    fn concurrent_probes_leave_the_panic_hook_as_they_found_it() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static REPORTED: AtomicUsize = AtomicUsize::new(0);
+        let original = std::panic::take_hook();
+        std::panic::set_hook(Box::new(|_| {
+            REPORTED.fetch_add(1, Ordering::SeqCst);
+        }));
+        std::thread::scope(|scope| {
+            for _ in 0..8 {
+                scope.spawn(|| {
+                    for _ in 0..50 {
+                        probe(BackendKind::Flex, &Device::flex()).unwrap();
+                    }
+                });
+            }
+        });
+        let _ = std::panic::catch_unwind(|| panic!("a panic after the probes"));
+        let reported = REPORTED.load(Ordering::SeqCst);
+        let _ = std::panic::take_hook();
+        std::panic::set_hook(original);
+        assert!(reported >= 1, "the panic hook was left silent");
+    }
 
     #[test]
     fn names_parse_and_unknown_names_are_refused() {

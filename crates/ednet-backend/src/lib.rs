@@ -10,9 +10,12 @@
 //! - [`ops`]: operations rewritten so that they run forward and backward on every backend
 //!   (workarounds for the GPU backends' gaps).
 //! - [`resources`]: peak memory of the process.
+//! - `autotune` (GPU builds): how hard CubeCL autotunes (less on software devices).
 //! - [`cli`]: the command-line arguments every binary shares (backend, threads).
 //! - [`testing`]: the GPU device for test suites, or a clear skip.
 
+#[cfg(feature = "wgpu")]
+pub mod autotune;
 pub mod cli;
 pub mod cpu;
 pub mod device;

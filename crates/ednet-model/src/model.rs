@@ -231,7 +231,17 @@ impl EdNet {
     /// ([`EdNet::with_stable_param_ids`]).
     pub fn new_seeded(config: &EdNetConfig, device: &Device, seed: u64) -> Self {
         // Another device than the CPU one draws there and moves the weights over.
-        let cpu = initialisation_device().filter(|cpu| cpu != device);
+        // Drawn with `device`'s autodiff context: a tensor moved to another device keeps its
+        // own, so weights drawn without it would reach an autodiff GPU device untracked.
+        let cpu = initialisation_device()
+            .filter(|cpu| cpu != device)
+            .map(|cpu| {
+                if device.is_autodiff() {
+                    cpu.autodiff()
+                } else {
+                    cpu
+                }
+            });
         let draw_on = cpu.clone().unwrap_or_else(|| device.clone());
         draw_on.seed(seed);
         let model = Self::new(config, &draw_on);

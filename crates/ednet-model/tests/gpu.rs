@@ -101,3 +101,21 @@ fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
     let error = relative_l2(&got, &expected);
     assert!(error < 1e-5, "relative L2 {error:e}");
 }
+
+/// On a software device (lavapipe in CI) CubeCL's autotuning is cut to one sample per
+/// candidate: with CubeCL's defaults the first 64 x 128 forward pass tuned for over 5 minutes.
+#[cfg(feature = "wgpu")]
+#[test]
+fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
+    let Some(_gpu) = gpu() else { return };
+    let kind = ednet_backend::testing::gpu_backend_under_test();
+    let described = ednet_backend::device::describe_gpu(kind).unwrap_or_default();
+    let software = described.contains("(Cpu,");
+    let full_requested =
+        std::env::var_os(ednet_backend::autotune::FULL_AUTOTUNE_VARIABLE).is_some();
+    assert_eq!(
+        ednet_backend::autotune::is_light(),
+        software && !full_requested,
+        "adapter: {described}"
+    );
+}

@@ -124,3 +124,34 @@ fn parameter_ids_depend_only_on_module_paths() {
     let fresh = collect(&EdNet::new(&EdNetConfig::default(), &device));
     assert!(fresh != a, "a fresh network has path-derived ids");
 }
+
+/// A seeded network is drawn on burn-flex and moved to its device: on another autodiff
+/// device its weights must arrive as trainable leaves (they once arrived untracked, and
+/// training on wgpu failed in its first backward pass), with the values drawn on flex.
+#[cfg(feature = "ndarray")]
+#[test]
+fn a_seeded_network_moved_to_another_autodiff_device_stays_trainable() {
+    #[allow(deprecated)]
+    let other = Device::ndarray().autodiff();
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &other, 4);
+    let weight = model.disp3.weight.val();
+    assert!(weight.is_autodiff() && weight.is_require_grad());
+    let grads = (weight.clone() * weight.clone()).sum().backward();
+    let grad = weight.grad(&grads).expect("the weight gets a gradient");
+    let twice: Vec<f32> = (weight.clone().inner() * 2.0)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    assert_eq!(grad.into_data().try_to_vec::<f32>().unwrap(), twice);
+    let on_flex = EdNet::new_seeded(&EdNetConfig::default(), &Device::flex(), 4);
+    assert_eq!(
+        weight.inner().into_data().try_to_vec::<f32>().unwrap(),
+        on_flex
+            .disp3
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    );
+}
