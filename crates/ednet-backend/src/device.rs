@@ -176,14 +176,15 @@ pub fn panic_message(payload: &(dyn std::any::Any + Send)) -> Option<String> {
         .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
 }
 
+/// One panic-hook swap at a time: two probes swapping the hook concurrently would leave the
+/// silent hook installed for good, and every later panic message (a failing test's included)
+/// would be lost.
+static HOOK_SWAP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Runs a one-element computation on `device` to find out whether it works. GPU backends
 /// without an adapter panic on their device thread; the panic is caught (and silenced) here
 /// and turned into an error.
 fn probe(kind: BackendKind, device: &Device) -> Result<(), BackendError> {
-    // One probe at a time: two probes swapping the panic hook concurrently would leave the
-    // silent hook installed for good, and every later panic message (a failing test's
-    // included) would be lost.
-    static HOOK_SWAP: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _swap = HOOK_SWAP.lock().unwrap_or_else(|e| e.into_inner());
     let previous_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
@@ -340,10 +341,12 @@ mod tests {
     fn concurrent_probes_leave_the_panic_hook_as_they_found_it() {
         use std::sync::atomic::{AtomicUsize, Ordering};
         static REPORTED: AtomicUsize = AtomicUsize::new(0);
+        let swap = HOOK_SWAP.lock().unwrap();
         let original = std::panic::take_hook();
         std::panic::set_hook(Box::new(|_| {
             REPORTED.fetch_add(1, Ordering::SeqCst);
         }));
+        drop(swap);
         std::thread::scope(|scope| {
             for _ in 0..8 {
                 scope.spawn(|| {
@@ -353,6 +356,7 @@ mod tests {
                 });
             }
         });
+        let _swap = HOOK_SWAP.lock().unwrap();
         let _ = std::panic::catch_unwind(|| panic!("a panic after the probes"));
         let reported = REPORTED.load(Ordering::SeqCst);
         let _ = std::panic::take_hook();

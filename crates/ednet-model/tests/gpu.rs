@@ -119,3 +119,115 @@ fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
         "adapter: {described}"
     );
 }
+
+/// Batch normalisation with batch statistics (training mode) on the GPU against burn-flex, on
+/// a contiguous input and on a permuted view.
+#[test]
+fn batch_norm_with_batch_statistics_agrees_with_the_cpu() {
+    let Some(gpu) = gpu_or_skip(true) else { return };
+    let cpu = Device::flex().autodiff();
+    cpu.seed(8);
+    let x = Tensor::<4>::random([2, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
+    let permuted = Tensor::<4>::random([2, 6, 10, 8], Distribution::Normal(0.5, 2.0), &cpu)
+        .permute([0, 3, 1, 2]);
+    let gamma = Tensor::<1>::random([8], Distribution::Uniform(0.5, 1.5), &cpu);
+    let beta = Tensor::<1>::random([8], Distribution::Uniform(-0.5, 0.5), &cpu);
+    let volume = Tensor::<5>::random([2, 8, 3, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
+    let run5 = |device: &Device| {
+        let out = ednet_backend::kernels::batch_norm_train(
+            volume.clone().to_device(device),
+            gamma.clone().to_device(device),
+            beta.clone().to_device(device),
+            1e-5,
+        );
+        (values(out.output), values(out.mean), values(out.variance))
+    };
+    let (expected, got) = (run5(&cpu), run5(&gpu));
+    for (what, a, b) in [
+        ("output", &got.0, &expected.0),
+        ("mean", &got.1, &expected.1),
+        ("variance", &got.2, &expected.2),
+    ] {
+        let error = relative_l2(a, b);
+        assert!(error < 1e-5, "5-D {what}: relative L2 {error:e}");
+    }
+    let single = Tensor::<4>::random([1, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
+    for (name, input) in [
+        ("contiguous", x),
+        ("permuted", permuted),
+        ("batch of one", single),
+    ] {
+        let run = |device: &Device| {
+            let out = ednet_backend::kernels::batch_norm_train(
+                input.clone().to_device(device),
+                gamma.clone().to_device(device),
+                beta.clone().to_device(device),
+                1e-5,
+            );
+            (values(out.output), values(out.mean), values(out.variance))
+        };
+        let (expected, got) = (run(&cpu), run(&gpu));
+        for (what, a, b) in [
+            ("output", &got.0, &expected.0),
+            ("mean", &got.1, &expected.1),
+            ("variance", &got.2, &expected.2),
+        ] {
+            let error = relative_l2(a, b);
+            assert!(error < 1e-5, "{name} {what}: relative L2 {error:e}");
+        }
+    }
+}
+
+/// The training-mode forward (batch statistics) of EDNet-F on the GPU against burn-flex.
+#[test]
+#[ignore = "fails on lavapipe (relative L2 ~10 at full resolution; the features and the cost \
+            volume agree): open, see README \"GPU\""]
+fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
+    let Some(gpu) = gpu_or_skip(true) else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cpu = Device::flex().autodiff();
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
+    let on_gpu = model.clone().fork(&gpu);
+    // Stage by stage, so that a failure names the first stage that differs.
+    let stages = |m: &EdNet, device: &Device| {
+        let left = input(64, 128, 1).to_device(device).autodiff();
+        let right = input(64, 128, 2).to_device(device).autodiff();
+        let l = m.features(left);
+        let r = m.features(right);
+        let volume = m.cost_volume(l.conv3.clone(), r.conv3.clone());
+        vec![
+            ("conv1", values(l.conv1)),
+            ("conv2", values(l.conv2)),
+            ("conv3", values(l.conv3)),
+            ("cost volume", values(volume)),
+        ]
+    };
+    for ((stage, a), (_, b)) in stages(&on_gpu, &gpu).into_iter().zip(stages(&model, &cpu)) {
+        let error = relative_l2(&a, &b);
+        assert!(
+            error < 1e-4,
+            "training mode, {stage}: relative L2 {error:e}"
+        );
+    }
+    let (left, right) = (input(64, 128, 1), input(64, 128, 2));
+    let expected = model.forward_multiscale(
+        left.clone().to_device(&cpu).autodiff(),
+        right.clone().to_device(&cpu).autodiff(),
+    );
+    let got = on_gpu.forward_multiscale(
+        left.to_device(&gpu).autodiff(),
+        right.to_device(&gpu).autodiff(),
+    );
+    for (scale, (a, b)) in got
+        .into_vec()
+        .into_iter()
+        .zip(expected.into_vec())
+        .enumerate()
+    {
+        let error = relative_l2(&values(a), &values(b));
+        assert!(
+            error < 1e-4,
+            "training output {scale}: relative L2 {error:e}"
+        );
+    }
+}

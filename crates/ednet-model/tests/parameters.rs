@@ -127,7 +127,8 @@ fn parameter_ids_depend_only_on_module_paths() {
 
 /// A seeded network is drawn on burn-flex and moved to its device: on another autodiff
 /// device its weights must arrive as trainable leaves (they once arrived untracked, and
-/// training on wgpu failed in its first backward pass), with the values drawn on flex.
+/// training on wgpu failed in its first backward pass). That the values are flex's is tested
+/// in the GPU suite (the global generator is shared by this binary's parallel tests).
 #[cfg(feature = "ndarray")]
 #[test]
 fn a_seeded_network_moved_to_another_autodiff_device_stays_trainable() {
@@ -143,15 +144,4 @@ fn a_seeded_network_moved_to_another_autodiff_device_stays_trainable() {
         .try_to_vec()
         .unwrap();
     assert_eq!(grad.into_data().try_to_vec::<f32>().unwrap(), twice);
-    let on_flex = EdNet::new_seeded(&EdNetConfig::default(), &Device::flex(), 4);
-    assert_eq!(
-        weight.inner().into_data().try_to_vec::<f32>().unwrap(),
-        on_flex
-            .disp3
-            .weight
-            .val()
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap()
-    );
 }
