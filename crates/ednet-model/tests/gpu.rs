@@ -133,48 +133,44 @@ fn batch_norm_with_batch_statistics_agrees_with_the_cpu() {
     let gamma = Tensor::<1>::random([8], Distribution::Uniform(0.5, 1.5), &cpu);
     let beta = Tensor::<1>::random([8], Distribution::Uniform(-0.5, 0.5), &cpu);
     let volume = Tensor::<5>::random([2, 8, 3, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
-    let run5 = |device: &Device| {
+    let single = Tensor::<4>::random([1, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
+    let devices = (&cpu, &gpu);
+    let affine = (&gamma, &beta);
+    batch_norm_agrees("5-D", volume, affine, devices);
+    for (name, input) in [
+        ("contiguous", x),
+        ("permuted", permuted),
+        ("batch of one", single),
+    ] {
+        batch_norm_agrees(name, input, affine, devices);
+    }
+}
+
+/// Burn's batch norm with batch statistics of `input` on `gpu` against `cpu`: output, mean
+/// and variance within a relative L2 of 1e-5.
+fn batch_norm_agrees<const D: usize>(
+    name: &str,
+    input: Tensor<D>,
+    (gamma, beta): (&Tensor<1>, &Tensor<1>),
+    (cpu, gpu): (&Device, &Device),
+) {
+    let run = |device: &Device| {
         let out = ednet_backend::kernels::batch_norm_train(
-            volume.clone().to_device(device),
+            input.clone().to_device(device),
             gamma.clone().to_device(device),
             beta.clone().to_device(device),
             1e-5,
         );
         (values(out.output), values(out.mean), values(out.variance))
     };
-    let (expected, got) = (run5(&cpu), run5(&gpu));
+    let (expected, got) = (run(cpu), run(gpu));
     for (what, a, b) in [
         ("output", &got.0, &expected.0),
         ("mean", &got.1, &expected.1),
         ("variance", &got.2, &expected.2),
     ] {
         let error = relative_l2(a, b);
-        assert!(error < 1e-5, "5-D {what}: relative L2 {error:e}");
-    }
-    let single = Tensor::<4>::random([1, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
-    for (name, input) in [
-        ("contiguous", x),
-        ("permuted", permuted),
-        ("batch of one", single),
-    ] {
-        let run = |device: &Device| {
-            let out = ednet_backend::kernels::batch_norm_train(
-                input.clone().to_device(device),
-                gamma.clone().to_device(device),
-                beta.clone().to_device(device),
-                1e-5,
-            );
-            (values(out.output), values(out.mean), values(out.variance))
-        };
-        let (expected, got) = (run(&cpu), run(&gpu));
-        for (what, a, b) in [
-            ("output", &got.0, &expected.0),
-            ("mean", &got.1, &expected.1),
-            ("variance", &got.2, &expected.2),
-        ] {
-            let error = relative_l2(a, b);
-            assert!(error < 1e-5, "{name} {what}: relative L2 {error:e}");
-        }
+        assert!(error < 1e-5, "{name} {what}: relative L2 {error:e}");
     }
 }
 
