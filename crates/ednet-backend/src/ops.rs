@@ -6,6 +6,9 @@
 //!   matrix products with fixed interpolation matrices, whose backward every backend has.
 //! - [`stack_last`]: CubeCL's `grid_sample_2d` reads its grid as if it were contiguous; a grid
 //!   built by stacking planes on the last axis is contiguous on every backend.
+//! - [`restride_single_channel`]: on wgpu with fusion and autotuning, a convolution with one
+//!   output channel and a tracked weight, followed by a fused chain such as `relu(4 y)`, reads
+//!   back shifted and stale values; the same output with its strides made plain is correct.
 
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -68,12 +71,48 @@ pub fn stack_last(planes: Vec<Tensor<3>>) -> Tensor<4> {
     Tensor::stack(planes, 3)
 }
 
+/// `y` (`[N, C, ...]`) with plain row-major strides when it has a single channel, else `y`
+/// unchanged; the values are the same. CubeCL's convolutions return a one-channel output as a
+/// view of an NHWC result (a unit axis with an unusual stride), and wgpu's fused kernels that
+/// consume such a view with a tracked weight upstream read the wrong memory (measured on
+/// lavapipe: `relu(4 conv1x1(x))` off by relative L2 ~5, the values shifted by three elements).
+/// A reshape to `[N, rest]` and back gives the tensor plain strides. On contiguous tensors
+/// (every CPU backend) both reshapes are views.
+pub fn restride_single_channel<const D: usize>(y: Tensor<D>) -> Tensor<D> {
+    let dims = y.dims();
+    if D < 3 || dims[1] != 1 {
+        return y;
+    }
+    let rest = dims[2..].iter().product::<usize>();
+    y.reshape([dims[0], rest]).reshape(dims)
+}
+
 #[cfg(all(test, feature = "flex"))]
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
     use burn::tensor::module::interpolate;
     use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+
+    /// One-channel tensors keep their values and shape, others are returned as they are.
+    #[test]
+    fn restriding_keeps_values_and_shapes() {
+        let device = Device::flex();
+        let one = Tensor::<4>::random([2, 1, 3, 5], Distribution::Default, &device);
+        let out = restride_single_channel(one.clone());
+        assert_eq!(out.dims(), [2, 1, 3, 5]);
+        assert_eq!(out.into_data(), one.into_data());
+        let five = Tensor::<5>::random([1, 1, 2, 3, 4], Distribution::Default, &device);
+        assert_eq!(
+            restride_single_channel(five.clone()).into_data(),
+            five.into_data()
+        );
+        let many = Tensor::<4>::random([1, 2, 3, 4], Distribution::Default, &device);
+        assert_eq!(
+            restride_single_channel(many.clone()).into_data(),
+            many.into_data()
+        );
+    }
 
     #[test]
     fn interpolation_rows_by_hand() {

@@ -174,10 +174,10 @@ fn batch_norm_agrees<const D: usize>(
     }
 }
 
-/// The training-mode forward (batch statistics) of EDNet-F on the GPU against burn-flex.
+/// The training-mode forward (batch statistics) of EDNet-F on the GPU against burn-flex, at
+/// 128 x 256: at 64 x 128 the 1/64-scale batch statistics are taken over two values per
+/// channel, where f32 rounding alone moves the outputs by ~1e-3.
 #[test]
-#[ignore = "fails on lavapipe (relative L2 ~10 at full resolution; the features and the cost \
-            volume agree): open, see README \"GPU\""]
 fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -186,8 +186,8 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let on_gpu = model.clone().fork(&gpu);
     // Stage by stage, so that a failure names the first stage that differs.
     let stages = |m: &EdNet, device: &Device| {
-        let left = input(64, 128, 1).to_device(device).autodiff();
-        let right = input(64, 128, 2).to_device(device).autodiff();
+        let left = input(128, 256, 1).to_device(device).autodiff();
+        let right = input(128, 256, 2).to_device(device).autodiff();
         let l = m.features(left);
         let r = m.features(right);
         let volume = m.cost_volume(l.conv3.clone(), r.conv3.clone());
@@ -205,7 +205,7 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
             "training mode, {stage}: relative L2 {error:e}"
         );
     }
-    let (left, right) = (input(64, 128, 1), input(64, 128, 2));
+    let (left, right) = (input(128, 256, 1), input(128, 256, 2));
     let expected = model.forward_multiscale(
         left.clone().to_device(&cpu).autodiff(),
         right.clone().to_device(&cpu).autodiff(),
@@ -226,4 +226,67 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
             "training output {scale}: relative L2 {error:e}"
         );
     }
+}
+
+/// A convolution with one output channel and a tracked weight, followed by a fused chain
+/// (`relu(4 y)`), on the GPU against burn-flex. Burn's own convolutions return such an output
+/// with strides that wgpu's fused kernels misread (relative L2 1 .. 18 on lavapipe, the values
+/// shifted and stale); `ednet_backend::kernels` gives it plain strides. The shapes are used by
+/// no other test, so that no earlier autotuning run hides the fault.
+#[test]
+fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctly() {
+    use burn::tensor::activation::relu;
+    use burn::tensor::ops::ConvOptions;
+    use ednet_backend::kernels::{conv2d, conv3d};
+    let Some(gpu) = gpu_or_skip(true) else { return };
+    let cpu = Device::flex();
+    let draw = |shape: Vec<usize>, seed: u64| {
+        cpu.seed(seed);
+        let t = Tensor::<1>::random(
+            [shape.iter().product::<usize>()],
+            Distribution::Normal(0.0, 0.5),
+            &cpu,
+        );
+        t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+    };
+    let on = |data: &[f32], shape: [usize; 4], device: &Device| {
+        Tensor::<4>::from_data(burn::tensor::TensorData::new(data.to_vec(), shape), device)
+    };
+    for k in [1, 3] {
+        let (x_shape, w_shape) = ([2, 24, 12, 20], [1, 24, k, k]);
+        let (x, w) = (draw(x_shape.to_vec(), 31), draw(w_shape.to_vec(), 32));
+        let options = || ConvOptions::new([1, 1], [(k - 1) / 2; 2], [1, 1], 1);
+        let expected = relu(
+            conv2d(
+                on(&x, x_shape, &cpu),
+                on(&w, w_shape, &cpu),
+                None,
+                options(),
+            )
+            .mul_scalar(4.0),
+        );
+        let weight = on(&w, w_shape, &gpu).require_grad();
+        let got = relu(conv2d(on(&x, x_shape, &gpu), weight, None, options()).mul_scalar(4.0));
+        let error = relative_l2(&values(got), &values(expected));
+        assert!(error < 1e-5, "2-D, {k} x {k}: relative L2 {error:e}");
+    }
+    let (x_shape, w_shape) = ([2, 12, 3, 10, 14], [1, 12, 3, 3, 3]);
+    let (x, w) = (draw(x_shape.to_vec(), 33), draw(w_shape.to_vec(), 34));
+    let on5 = |data: &[f32], shape: [usize; 5], device: &Device| {
+        Tensor::<5>::from_data(burn::tensor::TensorData::new(data.to_vec(), shape), device)
+    };
+    let options = || ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
+    let expected = relu(
+        conv3d(
+            on5(&x, x_shape, &cpu),
+            on5(&w, w_shape, &cpu),
+            None,
+            options(),
+        )
+        .mul_scalar(4.0),
+    );
+    let weight = on5(&w, w_shape, &gpu).require_grad();
+    let got = relu(conv3d(on5(&x, x_shape, &gpu), weight, None, options()).mul_scalar(4.0));
+    let error = relative_l2(&values(got), &values(expected));
+    assert!(error < 1e-5, "3-D: relative L2 {error:e}");
 }

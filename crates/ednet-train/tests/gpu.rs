@@ -105,8 +105,6 @@ fn assert_all_close(
 /// per tensor < 1e-3) and the parameters after Adam agree. Without the matrix-form bilinear
 /// resize this panicked in the backward pass (no bilinear interpolate backward on CubeCL).
 #[test]
-#[ignore = "fails on lavapipe (loss 279.3 against 44.2 on burn-flex; the training-mode \
-            forward differs): open, see README \"GPU\""]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());

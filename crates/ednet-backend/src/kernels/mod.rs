@@ -7,7 +7,9 @@
 //! products ([`conv_forward`]), and on autodiff burn-flex tensors they record an operation
 //! whose backward computes the weight gradient as tiled im2col + matrix products
 //! ([`weight_grad`]). Batch normalisation, rectifiers and bias are fused, multi-threaded passes.
-//! On every other backend, and for grouped convolutions, each function calls Burn's own.
+//! On every other backend, and for grouped convolutions, each function calls Burn's own (2-D
+//! and 3-D convolutions with a one-channel output's strides made plain,
+//! [`crate::ops::restride_single_channel`]).
 
 pub mod adam;
 pub mod conv_forward;
@@ -44,7 +46,7 @@ pub fn conv2d(
     } else {
         x
     };
-    burn::tensor::module::conv2d(x, weight, bias, options)
+    crate::ops::restride_single_channel(burn::tensor::module::conv2d(x, weight, bias, options))
 }
 
 /// `burn::tensor::module::conv3d`, with the fast forward and gradients where they apply.
@@ -63,7 +65,7 @@ pub fn conv3d(
     } else {
         x
     };
-    burn::tensor::module::conv3d(x, weight, bias, options)
+    crate::ops::restride_single_channel(burn::tensor::module::conv3d(x, weight, bias, options))
 }
 
 /// `burn::tensor::module::conv_transpose2d`, with the fast forward and gradients where they
