@@ -103,13 +103,17 @@ fn assert_all_close(
 
 /// One step from the same weights on the same batch: the loss, every gradient (relative L2
 /// per tensor < 1e-3) and the parameters after Adam agree. Without the matrix-form bilinear
-/// resize this panicked in the backward pass (no bilinear interpolate backward on CubeCL).
+/// resize this panicked in the backward pass (no bilinear interpolate backward on CubeCL);
+/// without the plain strides of one-channel convolution outputs the loss read 279.3 on wgpu
+/// against 44.2 on burn-flex.
 #[test]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let cpu = Device::flex().autodiff();
-    let batch = common::tiny_batch(2, (64, 128), 1);
+    // 128 x 256: at 64 x 128 the 1/64-scale batch statistics of a batch of two are taken over
+    // four values per channel, and f32 rounding alone moves a few gradients by ~1e-3.
+    let batch = common::tiny_batch(1, (128, 256), 1);
     let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
     let on_gpu = model.clone().fork(&gpu);
 
