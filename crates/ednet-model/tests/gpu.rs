@@ -290,3 +290,42 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     let error = relative_l2(&values(got), &values(expected));
     assert!(error < 1e-5, "3-D: relative L2 {error:e}");
 }
+
+/// Diagnostic: gradients of a strided 1x1 convolution (+ batch statistics).
+#[test]
+#[ignore = "diagnostic"]
+fn diag_strided_grad() {
+    use burn::tensor::ops::ConvOptions;
+    let Some(gpu) = gpu_or_skip(true) else { return };
+    let cpu = Device::flex();
+    let mode: u32 = std::env::var("EDNET_DIAG").map_or(0, |v| v.parse().unwrap());
+    cpu.seed(7);
+    let x = Tensor::<4>::random([1, 512, 4, 8], Distribution::Normal(0.0, 1.0), &cpu);
+    let w = Tensor::<4>::random([1024, 512, 1, 1], Distribution::Normal(0.0, 0.05), &cpu);
+    let r = Tensor::<4>::random([1, 1024, 2, 4], Distribution::Normal(0.0, 1.0), &cpu);
+    let run = |device: &Device| {
+        let mv = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
+        let x = mv(&x).require_grad();
+        let w = mv(&w).require_grad();
+        let options = ConvOptions::new([2, 2], [0, 0], [1, 1], 1);
+        let mut y = ednet_backend::kernels::conv2d(x.clone(), w.clone(), None, options);
+        if mode == 1 {
+            let g = Tensor::<1>::ones([1024], device);
+            let b = Tensor::<1>::zeros([1024], device);
+            y = ednet_backend::kernels::batch_norm_train(y, g, b, 1e-5).output;
+        }
+        let loss = (y * mv(&r)).sum();
+        let grads = loss.backward();
+        (
+            values(w.grad(&grads).unwrap()),
+            values(x.grad(&grads).unwrap()),
+        )
+    };
+    let (cw, cx) = run(&cpu.autodiff());
+    let (gw, gx) = run(&gpu);
+    eprintln!(
+        "DIAG mode {mode} weight grad {:e} input grad {:e}",
+        relative_l2(&gw, &cw),
+        relative_l2(&gx, &cx)
+    );
+}
