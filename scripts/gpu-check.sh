@@ -64,11 +64,15 @@ if command -v nvidia-smi >/dev/null; then
 fi
 
 suites=""
+# The tests too slow for a software device are ignored by default; a GPU runs them too.
+ignored=(--include-ignored)
+[ "$small" = 1 ] && ignored=()
 for backend in $backends; do
     f=$features; [ "$backend" = cuda ] && f=cuda
     log "GPU suite on $backend"
     if EDNET_REQUIRE_GPU=1 EDNET_GPU_BACKEND=$backend \
-        cargo test "${profile[@]}" --workspace --features "$f" --test gpu >"$work/suite-$backend.log" 2>&1; then
+        cargo test "${profile[@]}" --workspace --features "$f" --test gpu -- "${ignored[@]}" \
+        >"$work/suite-$backend.log" 2>&1; then
         result=passed
     else
         result=failed; tail -40 "$work/suite-$backend.log" >&2

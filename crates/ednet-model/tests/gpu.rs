@@ -14,8 +14,14 @@ fn gpu() -> Option<Device> {
     gpu_or_skip(false)
 }
 
-/// Network initialisation seeds the global generator: one network at a time.
+/// Seeding sets burn-flex's one global generator: every test that seeds and draws holds this
+/// lock, or a test running beside it draws from its sequence (the seeded-network test failed
+/// so, while the one-channel test drew its inputs).
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn seeding_lock() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
@@ -37,7 +43,7 @@ fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
 #[test]
 fn every_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu() else { return };
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = seeding_lock();
     let cpu = Device::flex();
     for (variant, (h, w)) in Variant::ALL
         .into_iter()
@@ -74,7 +80,7 @@ fn every_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
 #[test]
 fn a_seed_is_one_network_on_every_backend() {
     let Some(gpu) = gpu() else { return };
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = seeding_lock();
     let config = EdNetConfig::default();
     let on_cpu = EdNet::new_seeded(&config, &Device::flex(), 5);
     let on_gpu = EdNet::new_seeded(&config, &gpu, 5);
@@ -89,6 +95,7 @@ fn a_seed_is_one_network_on_every_backend() {
 #[test]
 fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
     let Some(gpu) = gpu() else { return };
+    let _serial = seeding_lock();
     let cpu = Device::flex();
     cpu.seed(3);
     let right = Tensor::<4>::random([2, 3, 12, 20], Distribution::Default, &cpu);
@@ -125,6 +132,7 @@ fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
 #[test]
 fn batch_norm_with_batch_statistics_agrees_with_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _serial = seeding_lock();
     let cpu = Device::flex().autodiff();
     cpu.seed(8);
     let x = Tensor::<4>::random([2, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
@@ -180,7 +188,7 @@ fn batch_norm_agrees<const D: usize>(
 #[test]
 fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = seeding_lock();
     let cpu = Device::flex().autodiff();
     let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
     let on_gpu = model.clone().fork(&gpu);
@@ -239,6 +247,7 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     use burn::tensor::ops::ConvOptions;
     use ednet_backend::kernels::{conv2d, conv3d};
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _serial = seeding_lock();
     let cpu = Device::flex();
     let draw = |shape: Vec<usize>, seed: u64| {
         cpu.seed(seed);
@@ -291,41 +300,177 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     assert!(error < 1e-5, "3-D: relative L2 {error:e}");
 }
 
-/// Diagnostic: gradients of a strided 1x1 convolution (+ batch statistics).
+/// Deterministic values in [-1, 1) (no generator, so no seeding lock).
+fn pattern(len: usize, salt: f32) -> Vec<f32> {
+    (0..len)
+        .map(|i| ((i as f32 + salt) * 0.7548).sin())
+        .collect()
+}
+
+/// The gradients of `sum(f(leaves) * pattern)` with respect to every leaf, on `device`
+/// (autodiff). Leaves are flat; `f` reshapes them and returns its output flattened.
+fn gradients_of(
+    device: &Device,
+    leaves: &[Vec<f32>],
+    f: &dyn Fn(Vec<Tensor<1>>) -> Tensor<1>,
+) -> Vec<Vec<f32>> {
+    let tracked: Vec<Tensor<1>> = leaves
+        .iter()
+        .map(|v| Tensor::<1>::from_floats(v.as_slice(), device).require_grad())
+        .collect();
+    let out = f(tracked.clone());
+    let weights = Tensor::<1>::from_floats(pattern(out.dims()[0], 0.5).as_slice(), device);
+    let grads = (out * weights).sum().backward();
+    tracked
+        .iter()
+        .map(|leaf| values(leaf.grad(&grads).expect("every leaf has a gradient")))
+        .collect()
+}
+
+/// The backward pass of every operation the training graph is made of, on the GPU against
+/// burn-flex (small shapes: CI's software device tunes each new shape): the convolutions of
+/// `ednet_backend::kernels` (2-D at strides 1 and 2, one output channel into a fused chain,
+/// 3-D, transposed), batch norm with batch statistics, the activations, the matrix-form
+/// bilinear resize, the warp and the correlation volume. Every input's gradient within a
+/// relative L2 of 1e-5.
 #[test]
-#[ignore = "diagnostic"]
-fn diag_strided_grad() {
-    use burn::tensor::ops::ConvOptions;
+fn every_operation_of_the_training_graph_has_the_cpu_gradient_on_the_gpu() {
+    use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+    use ednet_backend::kernels;
+    use ednet_backend::ops::bilinear_resize;
+    use ednet_model::blocks::cost_volume::correlation_volume;
     let Some(gpu) = gpu_or_skip(true) else { return };
-    let cpu = Device::flex();
-    let mode: u32 = std::env::var("EDNET_DIAG").map_or(0, |v| v.parse().unwrap());
-    cpu.seed(7);
-    let x = Tensor::<4>::random([1, 512, 4, 8], Distribution::Normal(0.0, 1.0), &cpu);
-    let w = Tensor::<4>::random([1024, 512, 1, 1], Distribution::Normal(0.0, 0.05), &cpu);
-    let r = Tensor::<4>::random([1, 1024, 2, 4], Distribution::Normal(0.0, 1.0), &cpu);
-    let run = |device: &Device| {
-        let mv = |t: &Tensor<4>| Tensor::<4>::from_data(t.to_data(), device);
-        let x = mv(&x).require_grad();
-        let w = mv(&w).require_grad();
-        let options = ConvOptions::new([2, 2], [0, 0], [1, 1], 1);
-        let mut y = ednet_backend::kernels::conv2d(x.clone(), w.clone(), None, options);
-        if mode == 1 {
-            let g = Tensor::<1>::ones([1024], device);
-            let b = Tensor::<1>::zeros([1024], device);
-            y = ednet_backend::kernels::batch_norm_train(y, g, b, 1e-5).output;
-        }
-        let loss = (y * mv(&r)).sum();
-        let grads = loss.backward();
+    let cpu = Device::flex().autodiff();
+    let size = |shape: &[usize]| shape.iter().product::<usize>();
+    let x4 = [2, 6, 10, 14];
+    type Op = Box<dyn Fn(Vec<Tensor<1>>) -> Tensor<1>>;
+    let flat = |t: Tensor<4>| t.flatten::<1>(0, 3);
+    let cases: Vec<(&str, Vec<Vec<usize>>, Op)> = vec![
         (
-            values(w.grad(&grads).unwrap()),
-            values(x.grad(&grads).unwrap()),
-        )
-    };
-    let (cw, cx) = run(&cpu.autodiff());
-    let (gw, gx) = run(&gpu);
-    eprintln!(
-        "DIAG mode {mode} weight grad {:e} input grad {:e}",
-        relative_l2(&gw, &cw),
-        relative_l2(&gx, &cx)
-    );
+            "conv2d 3x3 stride 1 with bias",
+            vec![x4.to_vec(), vec![5, 6, 3, 3], vec![5]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let options = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+                let (x, w, b) = (l[0].clone(), l[1].clone(), l[2].clone());
+                flat(kernels::conv2d(
+                    x.reshape(x4),
+                    w.reshape([5, 6, 3, 3]),
+                    Some(b),
+                    options,
+                ))
+            }),
+        ),
+        (
+            "conv2d 3x3 stride 2",
+            vec![x4.to_vec(), vec![4, 6, 3, 3]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let options = ConvOptions::new([2, 2], [1, 1], [1, 1], 1);
+                let (x, w) = (l[0].clone(), l[1].clone());
+                flat(kernels::conv2d(
+                    x.reshape(x4),
+                    w.reshape([4, 6, 3, 3]),
+                    None,
+                    options,
+                ))
+            }),
+        ),
+        (
+            "one-channel conv2d into relu(4 y)",
+            vec![x4.to_vec(), vec![1, 6, 1, 1]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let options = ConvOptions::new([1, 1], [0, 0], [1, 1], 1);
+                let (x, w) = (l[0].clone(), l[1].clone());
+                let y = kernels::conv2d(x.reshape(x4), w.reshape([1, 6, 1, 1]), None, options);
+                flat(kernels::relu(y.mul_scalar(4.0)))
+            }),
+        ),
+        (
+            "conv3d 3x3x3",
+            vec![vec![2, 4, 4, 6, 8], vec![3, 4, 3, 3, 3]],
+            Box::new(|l: Vec<Tensor<1>>| {
+                let options = ConvOptions::new([1, 1, 1], [1, 1, 1], [1, 1, 1], 1);
+                let (x, w) = (l[0].clone(), l[1].clone());
+                let y = kernels::conv3d(
+                    x.reshape([2, 4, 4, 6, 8]),
+                    w.reshape([3, 4, 3, 3, 3]),
+                    None,
+                    options,
+                );
+                y.flatten::<1>(0, 4)
+            }),
+        ),
+        (
+            "conv_transpose2d 4x4 stride 2",
+            vec![vec![2, 6, 5, 7], vec![6, 4, 4, 4], vec![4]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let options = ConvTransposeOptions::new([2, 2], [1, 1], [0, 0], [1, 1], 1);
+                let (x, w, b) = (l[0].clone(), l[1].clone(), l[2].clone());
+                let y = kernels::conv_transpose2d(
+                    x.reshape([2, 6, 5, 7]),
+                    w.reshape([6, 4, 4, 4]),
+                    Some(b),
+                    options,
+                );
+                flat(y)
+            }),
+        ),
+        (
+            "batch norm with batch statistics, then leaky relu",
+            vec![vec![2, 5, 6, 8], vec![5], vec![5]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let (x, g, b) = (l[0].clone(), l[1].clone(), l[2].clone());
+                let y = kernels::batch_norm_train(x.reshape([2, 5, 6, 8]), g, b, 1e-5).output;
+                flat(kernels::leaky_relu(y, 0.1))
+            }),
+        ),
+        (
+            "bilinear resize x2",
+            vec![vec![2, 3, 5, 7]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                flat(bilinear_resize(
+                    l[0].clone().reshape([2, 3, 5, 7]),
+                    [10, 14],
+                ))
+            }),
+        ),
+        (
+            "warp",
+            vec![vec![2, 3, 8, 12], vec![2, 1, 8, 12]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let right = l[0].clone().reshape([2, 3, 8, 12]);
+                // Displacements in [0.5, 4.5), off the pixel grid.
+                let disp = l[1]
+                    .clone()
+                    .reshape([2, 1, 8, 12])
+                    .mul_scalar(2.0)
+                    .add_scalar(2.5);
+                flat(warp_right_to_left(right, disp))
+            }),
+        ),
+        (
+            "correlation volume",
+            vec![vec![2, 4, 6, 10], vec![2, 4, 6, 10]],
+            Box::new(move |l: Vec<Tensor<1>>| {
+                let left = l[0].clone().reshape([2, 4, 6, 10]);
+                let right = l[1].clone().reshape([2, 4, 6, 10]);
+                flat(correlation_volume(left, right, 5))
+            }),
+        ),
+    ];
+    for (name, shapes, op) in &cases {
+        let leaves: Vec<Vec<f32>> = shapes
+            .iter()
+            .enumerate()
+            .map(|(i, shape)| pattern(size(shape), i as f32 * 13.0))
+            .collect();
+        let expected = gradients_of(&cpu, &leaves, op.as_ref());
+        let got = gradients_of(&gpu, &leaves, op.as_ref());
+        for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
+            let error = relative_l2(g, e);
+            assert!(
+                error < 1e-5,
+                "{name}: gradient of input {i}: relative L2 {error:e}"
+            );
+        }
+    }
 }

@@ -22,7 +22,7 @@ use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::{MaskedTarget, SCENEFLOW_WEIGHTS, multiscale_loss};
 use ednet_train::optim::adam;
-use ednet_train::step::{batch_views, data_parallel_gradients, train_step};
+use ednet_train::step::{batch_views, data_parallel_gradients};
 
 fn gpu() -> Option<Device> {
     gpu_or_skip(true)
@@ -101,8 +101,9 @@ fn errors(
 }
 
 /// Every tensor of `got` within `floor`, or within 5 times the burn-flex noise of that tensor
-/// (`noise`: how far burn-flex itself moves it under one-ulp input perturbations), of
-/// `expected`. Returns how many tensors met `floor` outright.
+/// (`noise`: how far burn-flex itself moves it when the batch is summed in another order or
+/// its inputs move by one ulp), of `expected`; a failure lists every tensor out of bounds.
+/// Returns how many tensors met `floor` outright.
 fn assert_within_noise(
     what: &str,
     got: &BTreeMap<ParamId, Vec<f32>>,
@@ -111,15 +112,23 @@ fn assert_within_noise(
     floor: f64,
 ) -> usize {
     let mut within_floor = 0;
+    let mut outside = Vec::new();
     for (id, error) in errors(got, expected) {
-        let bound = floor.max(5.0 * noise[&id]);
-        assert!(
-            error <= bound,
-            "{what} {id}: relative L2 {error:e} (burn-flex's own noise {:e})",
-            noise[&id]
-        );
+        if error > floor.max(5.0 * noise[&id]) {
+            outside.push(format!(
+                "{id}: relative L2 {error:.2e} (burn-flex's own noise {:.2e})",
+                noise[&id]
+            ));
+        }
         within_floor += usize::from(error <= floor);
     }
+    assert!(
+        outside.is_empty(),
+        "{what}: {} of {} tensors out of bounds:\n{}",
+        outside.len(),
+        expected.len(),
+        outside.join("\n")
+    );
     within_floor
 }
 
@@ -135,6 +144,28 @@ fn nudged(batch: &Batch, k: usize) -> Batch {
     nudged
 }
 
+/// The batch with its samples in reverse order: the same loss and gradients in exact
+/// arithmetic, every sum over the batch (batch statistics, weight gradients) taken in another
+/// order, as a GPU's reductions take them.
+fn reversed(batch: &Batch) -> Batch {
+    let image = batch.height * batch.width * 3;
+    let map = batch.height * batch.width;
+    let reverse = |v: &[f32], sample: usize| -> Vec<f32> {
+        v.chunks(sample).rev().flatten().copied().collect()
+    };
+    let mut names = batch.names.clone();
+    names.reverse();
+    Batch {
+        index: batch.index,
+        names,
+        height: batch.height,
+        width: batch.width,
+        left: reverse(&batch.left, image),
+        right: reverse(&batch.right, image),
+        disparity: batch.disparity.as_deref().map(|d| reverse(d, map)),
+    }
+}
+
 /// Per tensor, the largest of `errors` over several maps.
 fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
     let mut out = BTreeMap::new();
@@ -147,21 +178,24 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
     out
 }
 
-/// One step from the same weights on the same batch: the loss agrees within 1e-4 (relative),
-/// and every gradient and every parameter after Adam within 1e-3 / 1e-4 (relative L2 per
-/// tensor) or, where burn-flex itself is less stable than that, within 5 times burn-flex's
-/// own spread under one-ulp input perturbations (the largest over three patterns), measured in
-/// the same test. That spread is
-/// large for two kinds of tensors of an untrained EDNet: the biases of convolutions followed
-/// by batch normalisation (their exact gradient is zero, so what is left is rounding; relative
-/// spread ~1.5) and the weights at 1/64 scale, where batch statistics are taken over a few
-/// values (`conv6.shortcut.conv.weight`: 4.5e-2 at 128 x 256 on burn-flex against burn-flex,
-/// the same as wgpu against burn-flex). Without the matrix-form bilinear resize this panicked
-/// in the backward pass (no bilinear interpolate backward on CubeCL); without the plain strides
-/// of one-channel convolution outputs the loss read 279.3 on wgpu against 44.2 on burn-flex.
+/// One step from the same weights on the same batch (forward and backward once on each
+/// backend, then Adam from those gradients, as `train_step` does): the loss agrees within 1e-4
+/// (relative), and every gradient and every parameter after Adam within 1e-3 / 1e-4 (relative
+/// L2 per tensor) or, where burn-flex itself is less stable than that, within 5 times
+/// burn-flex's own spread, measured in the same test: the batch in reverse sample order (every
+/// sum over the batch taken in another order) and two one-ulp perturbations of the images.
+/// That spread is large for two kinds of tensors of an untrained EDNet: the biases of
+/// convolutions followed by batch normalisation (their exact gradient is zero, so what is left
+/// is rounding; relative spread ~1.5) and the weights at 1/64 scale, where batch statistics
+/// are taken over a few values (`conv6.shortcut.conv.weight`: 4.5e-2 at 128 x 256 on
+/// burn-flex against burn-flex, the same as wgpu against burn-flex). Without the matrix-form
+/// bilinear resize this panicked in the backward pass (no bilinear interpolate backward on
+/// CubeCL); without the plain strides of one-channel convolution outputs the loss read 279.3
+/// on wgpu against 44.2 on burn-flex.
 #[test]
 #[ignore = "open on lavapipe: the loss agrees within 1e-4, but conv4.conv2.weight's gradient is \
-            5.2e-3 off burn-flex against a burn-flex spread of 5.9e-4; see README \"GPU\""]
+            5.2e-3 off burn-flex against a burn-flex spread of 5.9e-4 (reversed batch order \
+            included); 757 s on lavapipe; see README \"GPU\""]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -176,39 +210,38 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (cpu_loss - gpu_loss).abs() <= 1e-4 * cpu_loss,
         "{cpu_loss} vs {gpu_loss}"
     );
+    // burn-flex's own spread: the batch summed in another order, and under one-ulp nudges.
+    let perturbed: Vec<GradientsParams> = [reversed(&batch), nudged(&batch, 0), nudged(&batch, 1)]
+        .iter()
+        .map(|b| loss_and_grads(&model, b, &cpu).1)
+        .collect();
     let expected = parameters(&model, Some(&cpu_grads));
     let noise = largest(
-        (0..3)
-            .map(|k| {
-                let (_, grads) = loss_and_grads(&model, &nudged(&batch, k), &cpu);
-                errors(&parameters(&model, Some(&grads)), &expected)
-            })
+        perturbed
+            .iter()
+            .map(|g| errors(&parameters(&model, Some(g)), &expected))
             .collect(),
     );
     let got = parameters(&on_gpu, Some(&gpu_grads));
     let within = assert_within_noise("gradient", &got, &expected, &noise, 1e-3);
     eprintln!("gradients within 1e-3: {within} of {}", expected.len());
 
-    let step = |model: EdNet, batch: &Batch, device: &Device| {
-        let mut optimizer = adam(0.9, 0.999);
-        let (after, loss) = train_step(
-            model,
-            &mut optimizer,
-            batch,
-            SCENEFLOW_WEIGHTS,
-            192.0,
-            1e-3,
-            device,
-        );
-        (parameters(&after, None), loss.unwrap())
+    // One Adam step from those gradients, as `train_step` takes it.
+    let adam_step = |model: EdNet, grads: GradientsParams| {
+        parameters(&adam(0.9, 0.999).step(1e-3, model, grads), None)
     };
-    let after_nudged: Vec<_> = (0..3)
-        .map(|k| step(model.clone(), &nudged(&batch, k), &cpu).0)
+    let after_perturbed: Vec<_> = perturbed
+        .into_iter()
+        .map(|g| adam_step(model.clone(), g))
         .collect();
-    let (after_cpu, a) = step(model, &batch, &cpu);
-    let (after_gpu, b) = step(on_gpu, &batch, &gpu);
-    assert!((a - b).abs() <= 1e-4 * a, "{a} vs {b}");
-    let noise = largest(after_nudged.iter().map(|p| errors(p, &after_cpu)).collect());
+    let after_cpu = adam_step(model, cpu_grads);
+    let after_gpu = adam_step(on_gpu, gpu_grads);
+    let noise = largest(
+        after_perturbed
+            .iter()
+            .map(|p| errors(p, &after_cpu))
+            .collect(),
+    );
     let within = assert_within_noise("parameter after Adam", &after_gpu, &after_cpu, &noise, 1e-4);
     eprintln!(
         "parameters after Adam within 1e-4: {within} of {}",
@@ -219,6 +252,8 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
 /// `train.devices = 2` on the GPU backend (two handles of one device): the split loss and
 /// gradients are the whole batch's.
 #[test]
+#[ignore = "slow on a software device (15+ minutes on lavapipe, 2 cores: CubeCL tunes every new \
+            training shape), so not in CI; run with --include-ignored (scripts/gpu-check.sh does)"]
 fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -233,7 +268,7 @@ fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
         right: twice(&one.right),
         disparity: one.disparity.as_ref().map(twice),
     };
-    let model = EdNet::new_seeded(&EdNetConfig::default(), &Device::flex(), 3).fork(&gpu);
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &gpu, 3);
     let (whole, single) = loss_and_grads(&model, &batch, &gpu);
     let (split, mut summed) = data_parallel_gradients(
         &model,
@@ -267,6 +302,9 @@ fn train_cli(args: &[&str]) -> std::process::Output {
 /// `ednet-train --backend wgpu` on the smoke config for two steps, resumed for two more;
 /// its checkpoint evaluated and run on a pair on the GPU agree with the CPU.
 #[test]
+#[ignore = "slow on a software device (each ednet-train process tunes every training shape \
+            again: its first step alone took over 7 minutes on lavapipe, 2 cores), so not in CI; run with \
+            --include-ignored (scripts/gpu-check.sh does)"]
 fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     let Some(gpu) = gpu() else { return };
     let dir = tempfile::tempdir().unwrap();
