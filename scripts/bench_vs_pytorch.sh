@@ -1,38 +1,56 @@
 #!/usr/bin/env bash
-# Same-moment comparison of ednet-bench (burn-flex) and scripts/pytorch_bench.py (PyTorch CPU):
-# the two alternate, ROUNDS times per measurement, so that a busy or throttled machine slows
-# both alike. Prints one table row per measurement: the median over rounds of each side's
-# per-process median, their ratio, and each side's peak RSS.
+# Same-moment comparison of ednet-bench (burn-flex) with scripts/pytorch_bench.py (PyTorch CPU)
+# and, for inference, scripts/onnx_bench.py (the same PyTorch network exported to ONNX, run by
+# ONNX Runtime's CPU provider): the sides alternate process by process, ROUNDS times per
+# measurement, so that a busy or throttled machine slows all alike. Prints one table row per
+# measurement and anchor: the median over rounds of each side's per-process median (of 3
+# runs), the median over rounds of the per-round ratio with its range, and peak RSS.
 #
-# Usage: scripts/bench_vs_pytorch.sh [ROUNDS]   (default 3; needs `cargo build --release`
-#        and python3 with torch; EDNET_BENCH=PATH times another ednet-bench binary)
+# Usage: scripts/bench_vs_pytorch.sh [ROUNDS]   (default 5; needs `cargo build --release`
+#        and python3 with torch, onnx, onnxscript and onnxruntime; EDNET_BENCH=PATH times
+#        another ednet-bench binary; NO_ONNX=1 skips ONNX Runtime)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-rounds=${1:-3}
+rounds=${1:-5}
 bench=${EDNET_BENCH:-target/release/ednet-bench}
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
+onnx=$([ -z "${NO_ONNX:-}" ] && echo 1 || echo "")
+
 row() { # kind height width batch
-  local kind=$1 h=$2 w=$3 b=$4 sub=$1
-  [ "$kind" = infer ] || sub=train
+  local kind=$1 h=$2 w=$3 b=$4 model="$out/ednet-$2x$3.onnx"
+  local anchors=torch
+  if [ "$kind" = infer ] && [ -n "$onnx" ]; then
+    python3 scripts/onnx_bench.py export --height "$h" --width "$w" --out "$model" 2> "$out/export.log" ||
+      { echo "ONNX export failed:" >&2; tail -5 "$out/export.log" >&2; exit 1; }
+    anchors="torch onnx"
+  fi
   for r in $(seq "$rounds"); do
-    "$bench" "$sub" --height "$h" --width "$w" --batch "$b" --runs 3 --json "$out/ours-$r.json" > /dev/null
-    python3 scripts/pytorch_bench.py "$sub" --height "$h" --width "$w" --batch "$b" --runs 3 \
+    "$bench" "$kind" --height "$h" --width "$w" --batch "$b" --runs 3 --json "$out/ours-$r.json" > /dev/null
+    python3 scripts/pytorch_bench.py "$kind" --height "$h" --width "$w" --batch "$b" --runs 3 \
       --json "$out/torch-$r.json" > /dev/null
+    if [[ $anchors == *onnx* ]]; then
+      python3 scripts/onnx_bench.py infer --model "$model" --runs 3 --json "$out/onnx-$r.json" > /dev/null
+    fi
   done
-  python3 - "$out" "$rounds" "$kind" "$h" "$w" "$b" <<'PY'
+  for anchor in $anchors; do
+    python3 - "$out" "$rounds" "$kind" "$h" "$w" "$b" "$anchor" <<'PY'
 import json, statistics, sys
-out, rounds, kind, h, w, b = sys.argv[1:]
+out, rounds, kind, h, w, b, anchor = sys.argv[1:]
 load = lambda side: [json.load(open(f"{out}/{side}-{r}.json")) for r in range(1, int(rounds) + 1)]
-ours, torch = load("ours"), load("torch")
-med = lambda runs: statistics.median(r["median_ms"] for r in runs)
+ours, theirs = load("ours"), load(anchor)
+ms = lambda runs: [r["median_ms"] for r in runs]
+ratios = [a / t for a, t in zip(ms(ours), ms(theirs))]
 rss = lambda runs: max(r["peak_rss_mb"] for r in runs)
 name = "training step" if kind == "train" else "inference"
-print(f"| {name} {h} x {w}, batch {b} | {med(ours):,.0f} ms | {med(torch):,.0f} ms | "
-      f"{med(ours) / med(torch):.2f} | {rss(ours):,.0f} MB | {rss(torch):,.0f} MB |")
+label = {"torch": "PyTorch", "onnx": "ONNX Runtime"}[anchor]
+print(f"| {name} {h} x {w}, batch {b} | {label} | {statistics.median(ms(ours)):,.0f} ms | "
+      f"{statistics.median(ms(theirs)):,.0f} ms | {statistics.median(ratios):.2f} "
+      f"({min(ratios):.2f}-{max(ratios):.2f}) | {rss(ours):,.0f} / {rss(theirs):,.0f} MB |")
 PY
+  done
 }
-echo "| measurement (2 threads) | EDNet on Burn (flex) | PyTorch | ratio | peak RSS ours | peak RSS PyTorch |"
+echo "| measurement (2 threads, $rounds rounds) | anchor | EDNet on Burn (flex) | anchor | ratio: median (range) | peak RSS ours / anchor |"
 echo "| --- | --- | --- | --- | --- | --- |"
 row train 320 640 1
 row infer 384 1280 1

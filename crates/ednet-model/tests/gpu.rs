@@ -14,13 +14,20 @@ fn gpu() -> Option<Device> {
     gpu_or_skip(false)
 }
 
-/// Seeding sets burn-flex's one global generator: every test that seeds and draws holds this
-/// lock, or a test running beside it draws from its sequence (the seeded-network test failed
-/// so, while the one-channel test drew its inputs).
+/// Seeding sets burn-flex's one global generator: every test holds this lock while it seeds
+/// and draws, or a test running beside it draws from its sequence (the seeded-network test
+/// failed so, while the one-channel test drew its inputs).
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn seeding_lock() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// `draw()` run holding the seeding lock, which is released before the test goes on: the
+/// slow GPU work of one test runs beside another's.
+fn drawn<T>(draw: impl FnOnce() -> T) -> T {
+    let _serial = seeding_lock();
+    draw()
 }
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -42,18 +49,31 @@ fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
 
 #[test]
 fn every_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
+    eval_forward_agrees(Variant::ALL.map(|v| (v, (64, 128))));
+}
+
+/// A second size, as a test of its own so that it runs beside the others.
+#[test]
+fn the_default_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
+    eval_forward_agrees([(Variant::F, (128, 256))]);
+}
+
+/// The eval-mode forward of each variant at each size on the GPU against burn-flex: every
+/// output scale within a relative L2 of 1e-4.
+fn eval_forward_agrees(cases: impl IntoIterator<Item = (Variant, (usize, usize))>) {
     let Some(gpu) = gpu() else { return };
-    let _serial = seeding_lock();
     let cpu = Device::flex();
-    for (variant, (h, w)) in Variant::ALL
-        .into_iter()
-        .map(|v| (v, (64, 128)))
-        .chain([(Variant::F, (128, 256))])
-    {
+    for (variant, (h, w)) in cases {
         let started = std::time::Instant::now();
-        let model = EdNet::new_seeded(&EdNetConfig::with_variant(variant), &cpu, 11);
+        let (model, left, right) = drawn(|| {
+            let config = EdNetConfig::with_variant(variant);
+            (
+                EdNet::new_seeded(&config, &cpu, 11),
+                input(h, w, 1),
+                input(h, w, 2),
+            )
+        });
         let on_gpu = model.clone().fork(&gpu);
-        let (left, right) = (input(h, w, 1), input(h, w, 2));
         let expected = model.forward_multiscale(left.clone(), right.clone());
         let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
         for (scale, (a, b)) in got
@@ -95,11 +115,14 @@ fn a_seed_is_one_network_on_every_backend() {
 #[test]
 fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
     let Some(gpu) = gpu() else { return };
-    let _serial = seeding_lock();
     let cpu = Device::flex();
-    cpu.seed(3);
-    let right = Tensor::<4>::random([2, 3, 12, 20], Distribution::Default, &cpu);
-    let disp = Tensor::<4>::random([2, 1, 12, 20], Distribution::Uniform(0.0, 6.0), &cpu);
+    let (right, disp) = drawn(|| {
+        cpu.seed(3);
+        (
+            Tensor::<4>::random([2, 3, 12, 20], Distribution::Default, &cpu),
+            Tensor::<4>::random([2, 1, 12, 20], Distribution::Uniform(0.0, 6.0), &cpu),
+        )
+    });
     let expected = values(warp_right_to_left(right.clone(), disp.clone()));
     let got = values(warp_right_to_left(
         right.to_device(&gpu),
@@ -132,16 +155,19 @@ fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
 #[test]
 fn batch_norm_with_batch_statistics_agrees_with_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
-    let _serial = seeding_lock();
     let cpu = Device::flex().autodiff();
-    cpu.seed(8);
-    let x = Tensor::<4>::random([2, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
-    let permuted = Tensor::<4>::random([2, 6, 10, 8], Distribution::Normal(0.5, 2.0), &cpu)
-        .permute([0, 3, 1, 2]);
-    let gamma = Tensor::<1>::random([8], Distribution::Uniform(0.5, 1.5), &cpu);
-    let beta = Tensor::<1>::random([8], Distribution::Uniform(-0.5, 0.5), &cpu);
-    let volume = Tensor::<5>::random([2, 8, 3, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
-    let single = Tensor::<4>::random([1, 8, 6, 10], Distribution::Normal(0.5, 2.0), &cpu);
+    let (x, permuted, gamma, beta, volume, single) = drawn(|| {
+        cpu.seed(8);
+        let normal = Distribution::Normal(0.5, 2.0);
+        (
+            Tensor::<4>::random([2, 8, 6, 10], normal, &cpu),
+            Tensor::<4>::random([2, 6, 10, 8], normal, &cpu).permute([0, 3, 1, 2]),
+            Tensor::<1>::random([8], Distribution::Uniform(0.5, 1.5), &cpu),
+            Tensor::<1>::random([8], Distribution::Uniform(-0.5, 0.5), &cpu),
+            Tensor::<5>::random([2, 8, 3, 6, 10], normal, &cpu),
+            Tensor::<4>::random([1, 8, 6, 10], normal, &cpu),
+        )
+    });
     let devices = (&cpu, &gpu);
     let affine = (&gamma, &beta);
     batch_norm_agrees("5-D", volume, affine, devices);
@@ -188,14 +214,19 @@ fn batch_norm_agrees<const D: usize>(
 #[test]
 fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
-    let _serial = seeding_lock();
     let cpu = Device::flex().autodiff();
-    let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
+    let (model, left, right) = drawn(|| {
+        (
+            EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21),
+            input(128, 256, 1),
+            input(128, 256, 2),
+        )
+    });
     let on_gpu = model.clone().fork(&gpu);
     // Stage by stage, so that a failure names the first stage that differs.
     let stages = |m: &EdNet, device: &Device| {
-        let left = input(128, 256, 1).to_device(device).autodiff();
-        let right = input(128, 256, 2).to_device(device).autodiff();
+        let left = left.clone().to_device(device).autodiff();
+        let right = right.clone().to_device(device).autodiff();
         let l = m.features(left);
         let r = m.features(right);
         let volume = m.cost_volume(l.conv3.clone(), r.conv3.clone());
@@ -213,7 +244,6 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
             "training mode, {stage}: relative L2 {error:e}"
         );
     }
-    let (left, right) = (input(128, 256, 1), input(128, 256, 2));
     let expected = model.forward_multiscale(
         left.clone().to_device(&cpu).autodiff(),
         right.clone().to_device(&cpu).autodiff(),
@@ -247,7 +277,6 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     use burn::tensor::ops::ConvOptions;
     use ednet_backend::kernels::{conv2d, conv3d};
     let Some(gpu) = gpu_or_skip(true) else { return };
-    let _serial = seeding_lock();
     let cpu = Device::flex();
     let draw = |shape: Vec<usize>, seed: u64| {
         cpu.seed(seed);
@@ -263,7 +292,7 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     };
     for k in [1, 3] {
         let (x_shape, w_shape) = ([2, 24, 12, 20], [1, 24, k, k]);
-        let (x, w) = (draw(x_shape.to_vec(), 31), draw(w_shape.to_vec(), 32));
+        let (x, w) = drawn(|| (draw(x_shape.to_vec(), 31), draw(w_shape.to_vec(), 32)));
         let options = || ConvOptions::new([1, 1], [(k - 1) / 2; 2], [1, 1], 1);
         let expected = relu(
             conv2d(
@@ -280,7 +309,7 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
         assert!(error < 1e-5, "2-D, {k} x {k}: relative L2 {error:e}");
     }
     let (x_shape, w_shape) = ([2, 12, 3, 10, 14], [1, 12, 3, 3, 3]);
-    let (x, w) = (draw(x_shape.to_vec(), 33), draw(w_shape.to_vec(), 34));
+    let (x, w) = drawn(|| (draw(x_shape.to_vec(), 33), draw(w_shape.to_vec(), 34)));
     let on5 = |data: &[f32], shape: [usize; 5], device: &Device| {
         Tensor::<5>::from_data(burn::tensor::TensorData::new(data.to_vec(), shape), device)
     };

@@ -1,0 +1,286 @@
+//! The forward pass: transformed patches times transformed kernels, transformed back.
+
+use rayon::prelude::*;
+
+use super::super::uninit::written_by;
+use super::super::weight_grad::ConvGeometry;
+use super::{
+    Block, SharedPtr, TAPS, Tiling, blocks, for_tile_ranges, grow, kernel_tile, output_tile,
+    tiles_per_block, transform_patches,
+};
+
+/// The output `[batch, out_channels, oh, ow]` of convolving `x` (`[batch, in_channels, ih,
+/// iw]`) with the 3 x 3 kernels `w` (`[out_channels, in_channels, 3, 3]`) at stride 1 and the
+/// geometry's padding, no bias; all contiguous. Any channel count and size: [`super::applies`]
+/// says when this is faster than im2col.
+pub fn conv3x3(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
+    conv3x3_blocked(g, x, w, tiles_per_block(g.in_channels))
+}
+
+/// [`conv3x3`] with blocks of at most `per_block` tiles.
+fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> Vec<f32> {
+    assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
+    assert_eq!(w.len(), g.weight_len(), "weight size");
+    assert_eq!(g.kernel, [1, 3, 3], "3 x 3 kernels");
+    assert_eq!(g.stride, [1, 1, 1], "stride 1");
+    assert_eq!(g.dilation, [1, 1, 1], "dilation 1");
+    let tiling = Tiling::of(g);
+    let u = transform_kernels(g, w);
+    let blocks = blocks(g, tiling, per_block);
+    let workers = rayon::current_num_threads().max(1);
+    let len = g.batch * g.out_channels * g.output_len();
+    let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
+        let conv = Forward {
+            g,
+            tiling,
+            x,
+            u: &u,
+            out: SharedPtr(y.as_mut_ptr().cast()),
+        };
+        if blocks.len() >= 2 * workers {
+            // Many blocks: each worker runs whole blocks.
+            blocks.par_iter().for_each(|block| {
+                with_workspace(|ws| conv.block(*block, ws, false));
+            });
+        } else {
+            // Few blocks: each block's transforms and products run on all workers.
+            with_workspace(|ws| {
+                for block in &blocks {
+                    conv.block(*block, ws, true);
+                }
+            });
+        }
+    };
+    // SAFETY: the blocks cover every tile of every batch item, and each tile writes every
+    // output position it covers, in every output channel.
+    unsafe { written_by(len, write) }
+}
+
+thread_local! {
+    /// Each thread's transformed patches and products, kept between calls.
+    static WORKSPACE: std::cell::RefCell<Workspace> = const {
+        std::cell::RefCell::new(Workspace { patches: Vec::new(), products: Vec::new() })
+    };
+}
+
+/// A block's transformed input patches (`[ξ][tile][ci]`) and products (`[ξ][tile][co]`).
+struct Workspace {
+    patches: Vec<f32>,
+    products: Vec<f32>,
+}
+
+/// Runs `f` with this thread's workspace (a fresh one if it is already in use, as when a
+/// thread waiting inside a parallel section picks up another layer's work).
+fn with_workspace<R>(f: impl FnOnce(&mut Workspace) -> R) -> R {
+    WORKSPACE.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut ws) => f(&mut ws),
+        Err(_) => f(&mut Workspace {
+            patches: Vec::new(),
+            products: Vec::new(),
+        }),
+    })
+}
+
+/// The transformed kernels `U[ξ] = (G g Gᵀ)[ξ]` as 16 column-major `Co x Ci` matrices:
+/// `u[(ξ * Ci + ci) * Co + co]`.
+fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
+    let (ci_len, co_len) = (g.in_channels, g.out_channels);
+    let mut u = vec![0.0f32; TAPS * ci_len * co_len];
+    // One task per input channel: its column of every U[ξ].
+    let out = SharedPtr(u.as_mut_ptr());
+    (0..ci_len).into_par_iter().for_each(|ci| {
+        for co in 0..co_len {
+            let k = &w[(co * ci_len + ci) * 9..][..9];
+            let tile = kernel_tile(k.try_into().expect("nine taps"));
+            for (xi, value) in tile.into_iter().enumerate() {
+                // SAFETY: `(ξ * Ci + ci) * Co + co` is inside `u`, and only task `ci` writes
+                // column `ci`.
+                unsafe { *out.get().add((xi * ci_len + ci) * co_len + co) = value };
+            }
+        }
+    });
+    u
+}
+
+/// One convolution's operands and output.
+struct Forward<'a> {
+    g: &'a ConvGeometry,
+    tiling: Tiling,
+    x: &'a [f32],
+    u: &'a [f32],
+    out: SharedPtr,
+}
+
+impl Forward<'_> {
+    /// Transforms, multiplies and transforms back one block; `parallel`: its transforms and
+    /// products run on all workers, otherwise on this thread.
+    fn block(&self, block: Block, ws: &mut Workspace, parallel: bool) {
+        let g = self.g;
+        let (ci_len, co_len) = (g.in_channels, g.out_channels);
+        let nb = block.len;
+        grow(&mut ws.patches, TAPS * nb * ci_len);
+        grow(&mut ws.products, TAPS * nb * co_len);
+        let patches = SharedPtr(ws.patches.as_mut_ptr());
+        let products = SharedPtr(ws.products.as_mut_ptr());
+        // SAFETY: each call covers its own tiles of the block's patches.
+        let transform_in =
+            |j0, j1| unsafe { transform_patches(g, self.tiling, self.x, block, (j0, j1), patches) };
+        // SAFETY: each call covers its own tiles, hence its own output positions.
+        let transform_out = |j0, j1| unsafe { self.outputs(block, (j0, j1), products) };
+        // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, M stored `[tile][co]`.
+        let multiply = |xi: usize, parallelism: gemm::Parallelism| {
+            // SAFETY: ξ's product reads U[ξ] and V[ξ] and writes only M[ξ], all in bounds.
+            unsafe {
+                gemm::gemm(
+                    co_len,
+                    nb,
+                    ci_len,
+                    products.get().add(xi * nb * co_len),
+                    co_len as isize,
+                    1,
+                    false,
+                    self.u.as_ptr().add(xi * ci_len * co_len),
+                    co_len as isize,
+                    1,
+                    patches.get().add(xi * nb * ci_len),
+                    ci_len as isize,
+                    1,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    parallelism,
+                )
+            }
+        };
+        if parallel {
+            for_tile_ranges(nb, transform_in);
+            (0..TAPS)
+                .into_par_iter()
+                .for_each(|xi| multiply(xi, gemm::Parallelism::None));
+            for_tile_ranges(nb, transform_out);
+        } else {
+            transform_in(0, nb);
+            for xi in 0..TAPS {
+                multiply(xi, gemm::Parallelism::None);
+            }
+            transform_out(0, nb);
+        }
+    }
+
+    /// Transforms the products of the block's tiles `j0..j1` into their output positions
+    /// (an overhanging tile's positions past the output are dropped).
+    ///
+    /// # Safety
+    /// `products` must hold the block's products, and no other thread may write these tiles.
+    unsafe fn outputs(&self, block: Block, (j0, j1): (usize, usize), products: SharedPtr) {
+        let g = self.g;
+        let co_len = g.out_channels;
+        let nb = block.len;
+        let [_, oh, ow] = g.output;
+        let plane = oh * ow;
+        let item = block.n * co_len * plane;
+        for j in j0..j1 {
+            let (y0, x0) = self.tiling.origin(block.start + j);
+            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2));
+            for co in 0..co_len {
+                let m: [f32; TAPS] = std::array::from_fn(|xi| {
+                    // SAFETY: inside the block's products.
+                    unsafe { *products.get().add((xi * nb + j) * co_len + co) }
+                });
+                let y = output_tile(&m);
+                let at = item + co * plane + y0 * ow + x0;
+                for r in 0..rows {
+                    for c in 0..cols {
+                        // SAFETY: an output position of this tile, inside the output.
+                        unsafe { *self.out.get().add(at + r * ow + c) = y[r * 2 + c] };
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::{assert_close, relative_l2};
+    use super::*;
+    use crate::kernels::test_support::{geometry_2d, values};
+
+    /// The convolution by its definition, in f64.
+    pub(in super::super) fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f64> {
+        let [_, ih, iw] = g.input;
+        let [_, oh, ow] = g.output;
+        let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
+        let mut y = vec![0.0f64; g.batch * g.out_channels * oh * ow];
+        for n in 0..g.batch {
+            for co in 0..g.out_channels {
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let mut sum = 0.0f64;
+                        for ci in 0..g.in_channels {
+                            for tap in 0..9 {
+                                let sy = (oy + tap / 3) as isize - ph;
+                                let sx = (ox + tap % 3) as isize - pw;
+                                if sy < 0 || sx < 0 || sy >= ih as isize || sx >= iw as isize {
+                                    continue;
+                                }
+                                let at = ((n * g.in_channels + ci) * ih + sy as usize) * iw;
+                                let wv = w[(co * g.in_channels + ci) * 9 + tap];
+                                sum += x[at + sx as usize] as f64 * wv as f64;
+                            }
+                        }
+                        y[((n * g.out_channels + co) * oh + oy) * ow + ox] = sum;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    fn check(g: ConvGeometry, per_block: usize) {
+        let x = values(g.batch * g.in_channels * g.input_len(), 5);
+        let w = values(g.weight_len(), 6);
+        let fast = conv3x3_blocked(&g, &x, &w, per_block);
+        let slow = naive(&g, &x, &w);
+        assert_close("forward", &g, &fast, &slow);
+        // About as accurate as the direct f32 convolution (im2col + GEMM).
+        let direct = super::super::super::conv_forward::direct(&g, &x, &w);
+        let (e_fast, e_direct) = (relative_l2(&fast, &slow), relative_l2(&direct, &slow));
+        assert!(
+            e_fast <= 3.0 * e_direct + 1e-7,
+            "{g:?}: Winograd error {e_fast:e}, direct {e_direct:e}"
+        );
+    }
+
+    #[test]
+    fn matches_the_definition() {
+        for (per_block, g) in [
+            // Even and odd sizes, padding 1 ("same"), 0 and 2 (a stride-1 input gradient).
+            (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
+            (1024, geometry_2d(2, 5, 3, (9, 11), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 4, 6, (7, 12), 3, 1, 0, 1)),
+            (1024, geometry_2d(2, 3, 2, (6, 5), 3, 1, 2, 1)),
+            (1024, geometry_2d(1, 2, 3, (3, 3), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 2, 3, (1, 1), 3, 1, 1, 1)),
+            // Many blocks (run in parallel), blocks that end inside a tile row and a short last
+            // one; one block per item (its transforms and products in parallel).
+            (3, geometry_2d(3, 17, 18, (13, 15), 3, 1, 1, 1)),
+            (7, geometry_2d(1, 6, 5, (21, 9), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
+        ] {
+            check(g, per_block);
+        }
+    }
+
+    #[test]
+    fn the_default_blocks_match_the_definition() {
+        // Wide enough for several default blocks of a 16-channel input.
+        let g = geometry_2d(1, 16, 24, (70, 130), 3, 1, 1, 1);
+        let x = values(g.batch * g.in_channels * g.input_len(), 9);
+        let w = values(g.weight_len(), 10);
+        assert!(Tiling::of(&g).per_item > 2 * tiles_per_block(16));
+        assert_close("forward", &g, &conv3x3(&g, &x, &w), &naive(&g, &x, &w));
+    }
+}

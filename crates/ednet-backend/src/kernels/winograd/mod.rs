@@ -1,0 +1,401 @@
+//! 3 x 3 convolutions at stride 1 by Winograd's minimal filtering F(2 x 2, 3 x 3): 16
+//! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
+//! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]).
+//!
+//! With `d` a 4 x 4 input patch and `g` a 3 x 3 kernel, the 2 x 2 output of correlating them is
+//! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`, where (Lavin and Gray's matrices)
+//!
+//! ```text
+//! Bᵀ = | 1  0 -1  0 |    G = | 1    0    0   |    Aᵀ = | 1  1  1  0 |
+//!      | 0  1  1  0 |        | 1/2  1/2  1/2 |         | 0  1 -1 -1 |
+//!      | 0 -1  1  0 |        | 1/2 -1/2  1/2 |
+//!      | 0  1  0 -1 |        | 0    0    1   |
+//! ```
+//!
+//! Every entry is 0, ±1 or ±1/2, so the transforms round only in their sums. Summed over
+//! input channels, each of the 16 positions `ξ` of a transformed tile is one matrix product:
+//! `M[ξ] (Co x tiles) = U[ξ] (Co x Ci) · V[ξ] (Ci x tiles)`, with `U` the transformed kernels
+//! and `V` the transformed input patches. The weight gradient runs the same algebra backwards:
+//! `dU[ξ] = dM[ξ] · V[ξ]ᵀ` with `dM = A dY Aᵀ` per output tile, and `dg = Gᵀ dU G`.
+//!
+//! The output's 2 x 2 tiles (the last row and column of tiles overhang an odd output) are cut
+//! into blocks of consecutive tiles whose transformed patches fit in a core's cache.
+
+mod forward;
+mod weight_grad;
+
+pub use forward::conv3x3;
+pub use weight_grad::conv3x3_weight_grad;
+
+use super::weight_grad::ConvGeometry;
+
+/// Values of a transformed 4 x 4 tile.
+const TAPS: usize = 16;
+
+/// Fewest input and output channels for which the transforms pay for themselves (the matrix
+/// products are short otherwise).
+const MIN_CHANNELS: usize = 16;
+
+/// Fewest output positions per batch item for which transforming the kernels pays for itself
+/// (per item, so that a batch computes each item exactly as a batch of one does).
+const MIN_POSITIONS: usize = 256;
+
+/// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (256 KB: it
+/// stays in a core's L2 cache while its product runs).
+const PRODUCT_FLOATS: usize = 1 << 16;
+
+/// Whether this convolution runs as F(2 x 2, 3 x 3): 2-D, a 3 x 3 kernel, stride and dilation
+/// 1, enough channels and positions.
+pub fn applies(g: &ConvGeometry) -> bool {
+    g.input[0] == 1
+        && g.output[0] == 1
+        && g.kernel == [1, 3, 3]
+        && g.stride == [1, 1, 1]
+        && g.dilation == [1, 1, 1]
+        && g.padding[0] == 0
+        && g.in_channels >= MIN_CHANNELS
+        && g.out_channels >= MIN_CHANNELS
+        && g.output_len() >= MIN_POSITIONS
+}
+
+/// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
+/// bounds that keep the matrix products wide enough.
+fn tiles_per_block(in_channels: usize) -> usize {
+    (PRODUCT_FLOATS / in_channels).clamp(32, 1024)
+}
+
+/// The tiling of one convolution's output into 2 x 2 tiles.
+#[derive(Debug, Clone, Copy)]
+struct Tiling {
+    /// Tiles per row of the output.
+    across: usize,
+    /// Tiles per batch item.
+    per_item: usize,
+}
+
+impl Tiling {
+    fn of(g: &ConvGeometry) -> Self {
+        let across = g.output[2].div_ceil(2);
+        Tiling {
+            across,
+            per_item: g.output[1].div_ceil(2) * across,
+        }
+    }
+
+    /// Output row and column of tile `t`'s top-left position.
+    fn origin(&self, t: usize) -> (usize, usize) {
+        (2 * (t / self.across), 2 * (t % self.across))
+    }
+}
+
+/// A run of consecutive tiles (row-major over the tile grid) of one batch item.
+#[derive(Debug, Clone, Copy)]
+struct Block {
+    n: usize,
+    start: usize,
+    len: usize,
+}
+
+/// Every batch item's tiles cut into blocks of at most `per_block` tiles.
+fn blocks(g: &ConvGeometry, tiling: Tiling, per_block: usize) -> Vec<Block> {
+    (0..g.batch)
+        .flat_map(|n| {
+            (0..tiling.per_item)
+                .step_by(per_block)
+                .map(move |start| Block {
+                    n,
+                    start,
+                    len: per_block.min(tiling.per_item - start),
+                })
+        })
+        .collect()
+}
+
+/// A raw pointer to a buffer shared by tasks that write disjoint parts of it.
+#[derive(Clone, Copy)]
+struct SharedPtr(*mut f32);
+
+// SAFETY: only used to write disjoint parts from different threads.
+unsafe impl Send for SharedPtr {}
+unsafe impl Sync for SharedPtr {}
+
+impl SharedPtr {
+    /// The pointer (a method, so that closures capture the whole `Sync` wrapper).
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// Tiles per parallel task when one block's transforms are split across workers.
+const TILES_PER_TASK: usize = 8;
+
+/// Runs `f(j0, j1)` on the tile ranges of a block of `len` tiles, on all workers.
+fn for_tile_ranges(len: usize, f: impl Fn(usize, usize) + Sync) {
+    use rayon::prelude::*;
+    (0..len.div_ceil(TILES_PER_TASK))
+        .into_par_iter()
+        .for_each(|task| {
+            f(
+                task * TILES_PER_TASK,
+                ((task + 1) * TILES_PER_TASK).min(len),
+            )
+        });
+}
+
+/// `G g Gᵀ` of one 3 x 3 kernel (row-major), row-major 4 x 4.
+fn kernel_tile(k: [f32; 9]) -> [f32; TAPS] {
+    // T = G g (4 x 3), then T Gᵀ (4 x 4).
+    let mut t = [[0.0f32; 3]; 4];
+    for c in 0..3 {
+        let (g0, g1, g2) = (k[c], k[3 + c], k[6 + c]);
+        t[0][c] = g0;
+        t[1][c] = 0.5 * (g0 + g1 + g2);
+        t[2][c] = 0.5 * (g0 - g1 + g2);
+        t[3][c] = g2;
+    }
+    let mut u = [0.0f32; TAPS];
+    for (r, row) in t.iter().enumerate() {
+        let [g0, g1, g2] = *row;
+        u[r * 4] = g0;
+        u[r * 4 + 1] = 0.5 * (g0 + g1 + g2);
+        u[r * 4 + 2] = 0.5 * (g0 - g1 + g2);
+        u[r * 4 + 3] = g2;
+    }
+    u
+}
+
+/// `Gᵀ du G` of one transformed kernel gradient (row-major 4 x 4): the 3 x 3 kernel's
+/// gradient, row-major. The adjoint of [`kernel_tile`].
+fn kernel_grad_tile(du: &[f32; TAPS]) -> [f32; 9] {
+    // T = Gᵀ du (3 x 4), then T G (3 x 3).
+    let mut t = [[0.0f32; 4]; 3];
+    for c in 0..4 {
+        let (d0, d1, d2, d3) = (du[c], du[4 + c], du[8 + c], du[12 + c]);
+        t[0][c] = d0 + 0.5 * (d1 + d2);
+        t[1][c] = 0.5 * (d1 - d2);
+        t[2][c] = 0.5 * (d1 + d2) + d3;
+    }
+    let mut k = [0.0f32; 9];
+    for (r, row) in t.iter().enumerate() {
+        let [d0, d1, d2, d3] = *row;
+        k[r * 3] = d0 + 0.5 * (d1 + d2);
+        k[r * 3 + 1] = 0.5 * (d1 - d2);
+        k[r * 3 + 2] = 0.5 * (d1 + d2) + d3;
+    }
+    k
+}
+
+/// `Bᵀ d B` of one 4 x 4 input patch, row-major.
+#[inline(always)]
+fn patch_tile(d: &[[f32; 4]; 4]) -> [f32; TAPS] {
+    // W = d B (per row), then Bᵀ W (per column).
+    let mut w = [[0.0f32; 4]; 4];
+    for (r, row) in d.iter().enumerate() {
+        w[r] = [
+            row[0] - row[2],
+            row[1] + row[2],
+            row[2] - row[1],
+            row[1] - row[3],
+        ];
+    }
+    let mut v = [0.0f32; TAPS];
+    for c in 0..4 {
+        v[c] = w[0][c] - w[2][c];
+        v[4 + c] = w[1][c] + w[2][c];
+        v[8 + c] = w[2][c] - w[1][c];
+        v[12 + c] = w[1][c] - w[3][c];
+    }
+    v
+}
+
+/// `Aᵀ m A` of one 4 x 4 product tile: the 2 x 2 output, row-major.
+#[inline(always)]
+fn output_tile(m: &[f32; TAPS]) -> [f32; 4] {
+    // T = Aᵀ m (2 x 4), then T A (2 x 2).
+    let mut t = [[0.0f32; 4]; 2];
+    for c in 0..4 {
+        t[0][c] = m[c] + m[4 + c] + m[8 + c];
+        t[1][c] = m[4 + c] - m[8 + c] - m[12 + c];
+    }
+    [
+        t[0][0] + t[0][1] + t[0][2],
+        t[0][1] - t[0][2] - t[0][3],
+        t[1][0] + t[1][1] + t[1][2],
+        t[1][1] - t[1][2] - t[1][3],
+    ]
+}
+
+/// `A dy Aᵀ` of one 2 x 2 output gradient (row-major): the gradient of the 4 x 4 product
+/// tile, row-major. The adjoint of [`output_tile`].
+#[inline(always)]
+fn output_grad_tile(dy: [f32; 4]) -> [f32; TAPS] {
+    // T = A dy (4 x 2), then T Aᵀ (4 x 4).
+    let t = [
+        [dy[0], dy[1]],
+        [dy[0] + dy[2], dy[1] + dy[3]],
+        [dy[0] - dy[2], dy[1] - dy[3]],
+        [-dy[2], -dy[3]],
+    ];
+    let mut m = [0.0f32; TAPS];
+    for (r, [a, b]) in t.into_iter().enumerate() {
+        m[r * 4] = a;
+        m[r * 4 + 1] = a + b;
+        m[r * 4 + 2] = a - b;
+        m[r * 4 + 3] = -b;
+    }
+    m
+}
+
+/// Writes the transformed input patches of tiles `j0..j1` of `block`:
+/// `patches[(ξ * block.len + j) * Ci + ci]`. `x` is the whole input `[batch, Ci, ih, iw]`.
+///
+/// # Safety
+/// `patches` must hold `16 * block.len * Ci` values, and no other thread may write the
+/// patches of tiles `j0..j1` meanwhile.
+unsafe fn transform_patches(
+    g: &ConvGeometry,
+    tiling: Tiling,
+    x: &[f32],
+    block: Block,
+    (j0, j1): (usize, usize),
+    patches: SharedPtr,
+) {
+    let ci_len = g.in_channels;
+    let nb = block.len;
+    let [_, ih, iw] = g.input;
+    let plane = ih * iw;
+    let item = &x[block.n * ci_len * plane..][..ci_len * plane];
+    let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
+    for j in j0..j1 {
+        let (y0, x0) = tiling.origin(block.start + j);
+        let (r0, c0) = (y0 as isize - ph, x0 as isize - pw);
+        let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih as isize && c0 + 4 <= iw as isize;
+        for ci in 0..ci_len {
+            let channel = &item[ci * plane..][..plane];
+            let mut d = [[0.0f32; 4]; 4];
+            if inside {
+                let base = r0 as usize * iw + c0 as usize;
+                for (r, row) in d.iter_mut().enumerate() {
+                    row.copy_from_slice(&channel[base + r * iw..][..4]);
+                }
+            } else {
+                // Positions in the padding read zeros.
+                for (r, row) in d.iter_mut().enumerate() {
+                    let y = r0 + r as isize;
+                    if y < 0 || y >= ih as isize {
+                        continue;
+                    }
+                    for (c, value) in row.iter_mut().enumerate() {
+                        let x = c0 + c as isize;
+                        if x >= 0 && x < iw as isize {
+                            *value = channel[y as usize * iw + x as usize];
+                        }
+                    }
+                }
+            }
+            for (xi, value) in patch_tile(&d).into_iter().enumerate() {
+                // SAFETY: `(ξ * nb + j) * Ci + ci` is inside the patches, and tile j is ours.
+                unsafe { *patches.get().add((xi * nb + j) * ci_len + ci) = value };
+            }
+        }
+    }
+}
+
+/// Makes `buffer` hold at least `len` values (new ones zero; old ones are overwritten).
+fn grow(buffer: &mut Vec<f32>, len: usize) {
+    if buffer.len() < len {
+        buffer.resize(len, 0.0);
+    }
+}
+
+#[cfg(test)]
+mod test_support {
+    use super::super::weight_grad::ConvGeometry;
+
+    /// Relative L2 distance of `a` from the reference `b`.
+    pub(super) fn relative_l2(a: &[f32], b: &[f64]) -> f64 {
+        let num: f64 = a.iter().zip(b).map(|(a, b)| (*a as f64 - b).powi(2)).sum();
+        let den: f64 = b.iter().map(|b| b * b).sum();
+        (num / den).sqrt()
+    }
+
+    /// Asserts `fast` within 1e-5 of `slow` at every element, relative to the largest
+    /// reference value (at least 1): a weight gradient's sums cancel, so single elements can be
+    /// far smaller than the terms they add up.
+    pub(super) fn assert_close(what: &str, g: &ConvGeometry, fast: &[f32], slow: &[f64]) {
+        assert_eq!(fast.len(), slow.len(), "{what}: lengths");
+        let scale = slow.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for (i, (a, b)) in fast.iter().zip(slow).enumerate() {
+            assert!(
+                (*a as f64 - b).abs() <= 1e-5 * scale,
+                "{what} {g:?} [{i}]: {a} vs {b}"
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::test_support::{geometry_2d, geometry_3d};
+
+    /// A 4 x 4 patch of 1..16 and the kernel 1..9.
+    fn example() -> ([[f32; 4]; 4], [f32; 9]) {
+        let d = std::array::from_fn(|r| std::array::from_fn(|c| (r * 4 + c + 1) as f32));
+        let k = std::array::from_fn(|i| (i + 1) as f32);
+        (d, k)
+    }
+
+    /// Sum of `d[oy + r][ox + c] * k[r][c]` over the 3 x 3 window.
+    fn window(d: &[[f32; 4]; 4], k: &[f32; 9], oy: usize, ox: usize) -> f32 {
+        (0..9).map(|i| d[oy + i / 3][ox + i % 3] * k[i]).sum()
+    }
+
+    #[test]
+    fn one_tile_is_the_correlation_of_its_patch() {
+        let (d, k) = example();
+        let (u, v) = (kernel_tile(k), patch_tile(&d));
+        let y = output_tile(&std::array::from_fn(|i| u[i] * v[i]));
+        // By hand: (1,2,3)·(1,2,3) + (5,6,7)·(4,5,6) + (9,10,11)·(7,8,9) = 14 + 92 + 242.
+        assert_eq!(window(&d, &k, 0, 0), 348.0);
+        assert_eq!(
+            y,
+            [
+                window(&d, &k, 0, 0),
+                window(&d, &k, 0, 1),
+                window(&d, &k, 1, 0),
+                window(&d, &k, 1, 1),
+            ]
+        );
+    }
+
+    #[test]
+    fn the_gradient_transforms_are_the_adjoints() {
+        // <output_tile(m), dy> = <m, output_grad_tile(dy)> and <kernel_tile(k), du> =
+        // <k, kernel_grad_tile(du)> for every m, dy, k, du: checked on basis vectors.
+        for e in 0..TAPS {
+            let m: [f32; TAPS] = std::array::from_fn(|i| (i == e) as u8 as f32);
+            for f in 0..4 {
+                let dy: [f32; 4] = std::array::from_fn(|i| (i == f) as u8 as f32);
+                assert_eq!(output_tile(&m)[f], output_grad_tile(dy)[e], "m {e}, dy {f}");
+            }
+            for f in 0..9 {
+                let k: [f32; 9] = std::array::from_fn(|i| (i == f) as u8 as f32);
+                assert_eq!(kernel_tile(k)[e], kernel_grad_tile(&m)[f], "du {e}, k {f}");
+            }
+        }
+    }
+
+    #[test]
+    fn applies_only_to_unit_stride_3x3_with_enough_work() {
+        assert!(applies(&geometry_2d(1, 64, 64, (32, 32), 3, 1, 1, 1)));
+        assert!(applies(&geometry_2d(1, 16, 16, (18, 18), 3, 1, 0, 1)));
+        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 3, 2, 1, 1)));
+        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 3, 1, 2, 2)));
+        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 5, 1, 2, 1)));
+        assert!(!applies(&geometry_2d(1, 64, 1, (32, 32), 3, 1, 1, 1)));
+        assert!(!applies(&geometry_2d(1, 8, 64, (32, 32), 3, 1, 1, 1)));
+        assert!(!applies(&geometry_2d(1, 64, 64, (8, 8), 3, 1, 1, 1)));
+        assert!(!applies(&geometry_3d()));
+    }
+}

@@ -1,0 +1,217 @@
+//! The weight gradient: `dU[ξ] = dM[ξ] · V[ξ]ᵀ` summed over every tile, then `dg = Gᵀ dU G`,
+//! with `dM = A dY Aᵀ` the gradient of each output tile's products.
+
+use rayon::prelude::*;
+
+use super::super::weight_grad::ConvGeometry;
+use super::{
+    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, for_tile_ranges, kernel_grad_tile,
+    output_grad_tile, transform_patches,
+};
+
+/// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
+/// convolution of `x` (`[batch, in_channels, ih, iw]`) whose output gradient is `dy`
+/// (`[batch, out_channels, oh, ow]`), both contiguous. Any channel count and size:
+/// [`super::applies`] says when this is faster than im2col.
+pub fn conv3x3_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let channels = g.in_channels.max(g.out_channels);
+    // The products' depth is the block's tiles: wider blocks than the forward's, so that
+    // each pass over the accumulator does more work.
+    let per_block = (4 * PRODUCT_FLOATS / channels).clamp(64, 1024);
+    weight_grad_blocked(g, x, dy, per_block)
+}
+
+/// [`conv3x3_weight_grad`] with blocks of at most `per_block` tiles.
+fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize) -> Vec<f32> {
+    assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
+    assert_eq!(
+        dy.len(),
+        g.batch * g.out_channels * g.output_len(),
+        "dy size"
+    );
+    assert_eq!(g.kernel, [1, 3, 3], "3 x 3 kernels");
+    assert_eq!(g.stride, [1, 1, 1], "stride 1");
+    assert_eq!(g.dilation, [1, 1, 1], "dilation 1");
+    let (ci_len, co_len) = (g.in_channels, g.out_channels);
+    let tiling = Tiling::of(g);
+    let blocks = blocks(g, tiling, per_block);
+    let widest = blocks.iter().map(|b| b.len).max().unwrap_or(0);
+    let mut patches = vec![0.0f32; TAPS * widest * ci_len];
+    let mut grads = vec![0.0f32; TAPS * widest * co_len];
+    // dU[ξ] as column-major Co x Ci matrices: `du[(ξ * Ci + ci) * Co + co]`.
+    let mut du = vec![0.0f32; TAPS * ci_len * co_len];
+    let (patches_at, grads_at) = (
+        SharedPtr(patches.as_mut_ptr()),
+        SharedPtr(grads.as_mut_ptr()),
+    );
+    let du_at = SharedPtr(du.as_mut_ptr());
+    for (b, block) in blocks.iter().enumerate() {
+        let block = *block;
+        let nb = block.len;
+        for_tile_ranges(nb, |j0, j1| {
+            // SAFETY: each call writes its own tiles of the block's patches and gradients.
+            unsafe {
+                transform_patches(g, tiling, x, block, (j0, j1), patches_at);
+                transform_grads(g, tiling, dy, block, (j0, j1), grads_at);
+            }
+        });
+        (0..TAPS).into_par_iter().for_each(|xi| {
+            // SAFETY: ξ's product reads dM[ξ] and V[ξ] and writes only dU[ξ], in bounds; the
+            // first block overwrites dU, later ones add to it.
+            unsafe {
+                gemm::gemm(
+                    co_len,
+                    ci_len,
+                    nb,
+                    du_at.get().add(xi * ci_len * co_len),
+                    co_len as isize,
+                    1,
+                    b > 0,
+                    grads_at.get().add(xi * nb * co_len),
+                    co_len as isize,
+                    1,
+                    patches_at.get().add(xi * nb * ci_len),
+                    1,
+                    ci_len as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                )
+            }
+        });
+    }
+    let du = &du;
+    let mut dw = vec![0.0f32; g.weight_len()];
+    dw.par_chunks_mut(ci_len * 9)
+        .enumerate()
+        .for_each(|(co, row)| {
+            for (ci, taps) in row.chunks_exact_mut(9).enumerate() {
+                let tile: [f32; TAPS] =
+                    std::array::from_fn(|xi| du[(xi * ci_len + ci) * co_len + co]);
+                taps.copy_from_slice(&kernel_grad_tile(&tile));
+            }
+        });
+    dw
+}
+
+/// Writes `dM = A dY Aᵀ` of tiles `j0..j1` of `block`: `grads[(ξ * block.len + j) * Co + co]`
+/// (an overhanging tile's positions past the output have no gradient). `dy` is the whole
+/// output gradient `[batch, Co, oh, ow]`.
+///
+/// # Safety
+/// `grads` must hold `16 * block.len * Co` values, and no other thread may write the
+/// gradients of tiles `j0..j1` meanwhile.
+unsafe fn transform_grads(
+    g: &ConvGeometry,
+    tiling: Tiling,
+    dy: &[f32],
+    block: Block,
+    (j0, j1): (usize, usize),
+    grads: SharedPtr,
+) {
+    let co_len = g.out_channels;
+    let nb = block.len;
+    let [_, oh, ow] = g.output;
+    let plane = oh * ow;
+    let item = &dy[block.n * co_len * plane..][..co_len * plane];
+    for j in j0..j1 {
+        let (y0, x0) = tiling.origin(block.start + j);
+        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2));
+        for co in 0..co_len {
+            let at = co * plane + y0 * ow + x0;
+            let mut d = [0.0f32; 4];
+            for r in 0..rows {
+                for c in 0..cols {
+                    d[r * 2 + c] = item[at + r * ow + c];
+                }
+            }
+            for (xi, value) in output_grad_tile(d).into_iter().enumerate() {
+                // SAFETY: `(ξ * nb + j) * Co + co` is inside the gradients, and tile j is ours.
+                unsafe { *grads.get().add((xi * nb + j) * co_len + co) = value };
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::{assert_close, relative_l2};
+    use super::*;
+    use crate::kernels::test_support::{geometry_2d, values};
+
+    /// The weight gradient by its definition, in f64.
+    fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f64> {
+        let [_, ih, iw] = g.input;
+        let [_, oh, ow] = g.output;
+        let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
+        let mut dw = vec![0.0f64; g.weight_len()];
+        for n in 0..g.batch {
+            for co in 0..g.out_channels {
+                for ci in 0..g.in_channels {
+                    for tap in 0..9 {
+                        let mut sum = 0.0f64;
+                        for oy in 0..oh {
+                            for ox in 0..ow {
+                                let sy = (oy + tap / 3) as isize - ph;
+                                let sx = (ox + tap % 3) as isize - pw;
+                                if sy < 0 || sx < 0 || sy >= ih as isize || sx >= iw as isize {
+                                    continue;
+                                }
+                                let xv = x[((n * g.in_channels + ci) * ih + sy as usize) * iw
+                                    + sx as usize];
+                                let gv = dy[((n * g.out_channels + co) * oh + oy) * ow + ox];
+                                sum += xv as f64 * gv as f64;
+                            }
+                        }
+                        dw[(co * g.in_channels + ci) * 9 + tap] += sum;
+                    }
+                }
+            }
+        }
+        dw
+    }
+
+    fn check(g: ConvGeometry, per_block: usize) {
+        let x = values(g.batch * g.in_channels * g.input_len(), 11);
+        let dy = values(g.batch * g.out_channels * g.output_len(), 12);
+        let fast = weight_grad_blocked(&g, &x, &dy, per_block);
+        let slow = naive(&g, &x, &dy);
+        // About as accurate as the im2col weight gradient.
+        let direct = super::super::super::weight_grad::direct(&g, &x, &dy);
+        let (e_fast, e_direct) = (relative_l2(&fast, &slow), relative_l2(&direct, &slow));
+        assert_close("weight gradient", &g, &fast, &slow);
+        assert!(
+            e_fast <= 3.0 * e_direct + 1e-7,
+            "{g:?}: Winograd error {e_fast:e}, direct {e_direct:e}"
+        );
+    }
+
+    #[test]
+    fn matches_the_definition() {
+        for (per_block, g) in [
+            (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
+            (1024, geometry_2d(2, 5, 3, (9, 11), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 4, 6, (7, 12), 3, 1, 0, 1)),
+            (1024, geometry_2d(2, 3, 2, (6, 5), 3, 1, 2, 1)),
+            (1024, geometry_2d(1, 2, 3, (1, 1), 3, 1, 1, 1)),
+            // Several blocks per item, ending inside a tile row, accumulated.
+            (3, geometry_2d(3, 17, 18, (13, 15), 3, 1, 1, 1)),
+            (7, geometry_2d(1, 6, 5, (21, 9), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
+        ] {
+            check(g, per_block);
+        }
+    }
+
+    #[test]
+    fn the_default_blocks_match_the_definition() {
+        let g = geometry_2d(2, 16, 24, (30, 70), 3, 1, 1, 1);
+        let x = values(g.batch * g.in_channels * g.input_len(), 13);
+        let dy = values(g.batch * g.out_channels * g.output_len(), 14);
+        let fast = conv3x3_weight_grad(&g, &x, &dy);
+        assert_close("weight gradient", &g, &fast, &naive(&g, &x, &dy));
+    }
+}
