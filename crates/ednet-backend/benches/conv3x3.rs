@@ -2,8 +2,9 @@
 //! forward and weight gradient, alternating run by run. Prints a Markdown table of medians and
 //! of the median ratio (Winograd / im2col) with its range over rounds.
 //!
-//! `cargo bench -p ednet-backend --bench conv3x3 [-- ROUNDS [HEIGHT WIDTH]]` (defaults: 5
-//! rounds, the inference size 384 x 1280).
+//! `cargo bench --workspace --bench conv3x3 [-- ROUNDS [HEIGHT WIDTH]]` (defaults: 5 rounds,
+//! the inference size 384 x 1280; `--workspace` builds with the workspace's features, so it
+//! reuses the release build).
 
 use std::time::Instant;
 
@@ -112,10 +113,10 @@ fn main() {
             || weight_grad::direct(&g, &x, &dy),
             || winograd::conv3x3_weight_grad(&g, &x, &dy),
         );
-        let used = if winograd::applies(&g) {
-            ""
+        let used = if winograd::measured_faster(&g) {
+            " (Winograd faster)"
         } else {
-            " (im2col used)"
+            ""
         };
         println!("| {name}{used} | {ci} -> {co} @ {h} x {w} | {forward} | {backward} |");
     }

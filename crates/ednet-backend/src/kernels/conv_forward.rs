@@ -12,17 +12,13 @@ use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
-/// 3 x 3 kernels at stride 1 with enough channels run as Winograd's F(2 x 2, 3 x 3)
-/// ([`super::winograd`]), everything else as [`direct`].
+/// Always [`direct`]: the Winograd forward ([`super::winograd::conv3x3`]) measured faster on
+/// some layers but not end to end, and raised peak memory.
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    if super::winograd::applies(geometry) {
-        super::winograd::conv3x3(geometry, x, w)
-    } else {
-        direct(geometry, x, w)
-    }
+    direct(geometry, x, w)
 }
 
-/// [`conv_forward`] as im2col + matrix products, whatever the kernel.
+/// Convolution as im2col + matrix products, whatever the kernel.
 pub fn direct(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     forward_tiled(geometry, x, w, TILE_FLOATS)
 }
@@ -186,15 +182,5 @@ mod tests {
             check(g, tile_floats);
         }
         check(geometry_3d(), TILE_FLOATS);
-    }
-
-    #[test]
-    fn unit_stride_3x3_layers_take_winograd_and_match_the_definition() {
-        // Enough channels and positions for Winograd: the dispatching entry point.
-        let g = geometry_2d(2, 16, 24, (18, 22), 3, 1, 1, 1);
-        assert!(crate::kernels::winograd::applies(&g));
-        let x = values(g.batch * g.in_channels * g.input_len(), 7);
-        let w = values(g.weight_len(), 8);
-        assert_matches("dispatched", &conv_forward(&g, &x, &w), &naive(&g, &x, &w));
     }
 }

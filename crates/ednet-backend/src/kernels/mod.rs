@@ -350,50 +350,6 @@ mod tests {
         }
     }
 
-    #[test]
-    fn winograd_layers_match_burn_forward_and_gradients() {
-        // 3 x 3, stride 1, enough channels and positions: the forward pass, the input gradient
-        // (a flipped 3 x 3 convolution) and the weight gradient all run as F(2 x 2, 3 x 3).
-        device().seed(4);
-        let g = weight_grad::ConvGeometry {
-            batch: 2,
-            in_channels: 16,
-            out_channels: 24,
-            input: [1, 18, 22],
-            output: [1, 18, 22],
-            kernel: [1, 3, 3],
-            stride: [1; 3],
-            padding: [0, 1, 1],
-            dilation: [1; 3],
-        };
-        assert!(winograd::applies(&g));
-        let conv = Conv2dConfig::new([16, 24], [3, 3])
-            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
-            .init(&device());
-        let bias = conv.bias.clone().unwrap();
-        let x = input([2, 16, 18, 22]);
-        compare(
-            x,
-            &conv.weight,
-            &bias,
-            |x| ours_2d(&conv, x),
-            |x| conv.forward(x),
-        );
-        // The decoder's `iconv` layers: a transposed 3 x 3 at stride 1 (odd sizes too).
-        let conv = ConvTranspose2dConfig::new([24, 16], [3, 3])
-            .with_padding([1, 1])
-            .init(&device());
-        let bias = conv.bias.clone().unwrap();
-        let x = input([1, 24, 19, 27]);
-        compare(
-            x,
-            &conv.weight,
-            &bias,
-            |x| ours_transposed(&conv, x),
-            |x| conv.forward(x),
-        );
-    }
-
     fn assert_close<const D: usize>(what: &str, ours: Tensor<D>, burns: Tensor<D>) {
         let (ours, burns) = (ours.into_data(), burns.into_data());
         assert_eq!(ours.shape(), burns.shape(), "{what}");

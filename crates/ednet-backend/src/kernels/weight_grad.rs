@@ -133,17 +133,13 @@ pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
-/// 3 x 3 kernels at stride 1 with enough channels run as Winograd's F(2 x 2, 3 x 3)
-/// ([`super::winograd`]), everything else as [`direct`].
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    if super::winograd::applies(geometry) {
-        super::winograd::conv3x3_weight_grad(geometry, x, dy)
-    } else {
-        direct(geometry, x, dy)
-    }
+    direct(geometry, x, dy)
 }
 
-/// [`conv_weight_grad`] as im2col + matrix products, whatever the kernel.
+/// [`conv_weight_grad`] as im2col + matrix products, the one implementation used (the
+/// Winograd weight gradient, [`super::winograd::conv3x3_weight_grad`], measured slower for
+/// most of EDNet's layers).
 pub fn direct(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     weight_grad_tiled(geometry, x, dy, TILE_FLOATS)
 }
@@ -467,20 +463,6 @@ mod tests {
         check(geometry_2d(2, 3, 2, (10, 12), 3, 1, 2, 2));
         check(geometry_2d(1, 6, 5, (8, 8), 1, 1, 0, 1));
         check(geometry_2d(2, 2, 3, (11, 9), 4, 2, 1, 1));
-    }
-
-    #[test]
-    fn unit_stride_3x3_layers_take_winograd_and_match_the_definition() {
-        // Enough channels and positions for Winograd: the dispatching entry point.
-        let g = geometry_2d(2, 16, 24, (18, 22), 3, 1, 1, 1);
-        assert!(crate::kernels::winograd::applies(&g));
-        let x = values(g.batch * g.in_channels * g.input_len(), 3);
-        let dy = values(g.batch * g.out_channels * g.output_len(), 4);
-        assert_matches(
-            "dispatched",
-            &conv_weight_grad(&g, &x, &dy),
-            &naive(&g, &x, &dy),
-        );
     }
 
     #[test]

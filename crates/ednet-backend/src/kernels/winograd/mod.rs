@@ -1,6 +1,7 @@
 //! 3 x 3 convolutions at stride 1 by Winograd's minimal filtering F(2 x 2, 3 x 3): 16
 //! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
-//! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]).
+//! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]). Tested and
+//! benchmarked, not used by the network yet (see [`measured_faster`]).
 //!
 //! With `d` a 4 x 4 input patch and `g` a 3 x 3 kernel, the 2 x 2 output of correlating them is
 //! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`, where (Lavin and Gray's matrices)
@@ -32,21 +33,27 @@ use super::weight_grad::ConvGeometry;
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
 
-/// Fewest input and output channels for which the transforms pay for themselves (the matrix
-/// products are short otherwise).
-const MIN_CHANNELS: usize = 16;
+/// Fewest input and output channels for which the forward pass measured faster than im2col
+/// (`cargo bench --bench conv3x3`: with fewer, the transforms cost more than the saved
+/// multiplications).
+const MIN_CHANNELS: usize = 128;
 
-/// Fewest output positions per batch item for which transforming the kernels pays for itself
-/// (per item, so that a batch computes each item exactly as a batch of one does).
-const MIN_POSITIONS: usize = 256;
+/// Fewest output positions per batch item for which the forward pass measured faster
+/// (transforming the kernels costs more below; per item, so that a batch computes each item
+/// exactly as a batch of one does).
+const MIN_POSITIONS: usize = 1024;
 
 /// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (256 KB: it
 /// stays in a core's L2 cache while its product runs).
 const PRODUCT_FLOATS: usize = 1 << 16;
 
-/// Whether this convolution runs as F(2 x 2, 3 x 3): 2-D, a 3 x 3 kernel, stride and dilation
-/// 1, enough channels and positions.
-pub fn applies(g: &ConvGeometry) -> bool {
+/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
+/// (`cargo bench --workspace --bench conv3x3`): 2-D, a 3 x 3 kernel, stride and dilation 1,
+/// enough channels and positions. Nothing dispatches on it: end to end (EDNet-F inference and
+/// training) the gain was within noise and peak memory rose, so
+/// [`super::conv_forward::conv_forward`] always runs im2col; the weight gradient
+/// ([`conv3x3_weight_grad`]) measured slower on most layers.
+pub fn measured_faster(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
         && g.kernel == [1, 3, 3]
@@ -387,15 +394,87 @@ mod tests {
     }
 
     #[test]
-    fn applies_only_to_unit_stride_3x3_with_enough_work() {
-        assert!(applies(&geometry_2d(1, 64, 64, (32, 32), 3, 1, 1, 1)));
-        assert!(applies(&geometry_2d(1, 16, 16, (18, 18), 3, 1, 0, 1)));
-        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 3, 2, 1, 1)));
-        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 3, 1, 2, 2)));
-        assert!(!applies(&geometry_2d(1, 64, 64, (32, 32), 5, 1, 2, 1)));
-        assert!(!applies(&geometry_2d(1, 64, 1, (32, 32), 3, 1, 1, 1)));
-        assert!(!applies(&geometry_2d(1, 8, 64, (32, 32), 3, 1, 1, 1)));
-        assert!(!applies(&geometry_2d(1, 64, 64, (8, 8), 3, 1, 1, 1)));
-        assert!(!applies(&geometry_3d()));
+    fn faster_only_for_unit_stride_3x3_with_enough_work() {
+        assert!(measured_faster(&geometry_2d(
+            1,
+            128,
+            128,
+            (32, 32),
+            3,
+            1,
+            1,
+            1
+        )));
+        assert!(measured_faster(&geometry_2d(
+            1,
+            256,
+            128,
+            (34, 34),
+            3,
+            1,
+            0,
+            1
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            128,
+            128,
+            (32, 32),
+            3,
+            2,
+            1,
+            1
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            128,
+            128,
+            (32, 32),
+            3,
+            1,
+            2,
+            2
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            128,
+            128,
+            (32, 32),
+            5,
+            1,
+            2,
+            1
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            128,
+            1,
+            (32, 32),
+            3,
+            1,
+            1,
+            1
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            64,
+            128,
+            (32, 32),
+            3,
+            1,
+            1,
+            1
+        )));
+        assert!(!measured_faster(&geometry_2d(
+            1,
+            128,
+            128,
+            (16, 16),
+            3,
+            1,
+            1,
+            1
+        )));
+        assert!(!measured_faster(&geometry_3d()));
     }
 }
