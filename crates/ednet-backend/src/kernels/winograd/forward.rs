@@ -204,7 +204,7 @@ impl Forward<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_close, relative_l2};
+    use super::super::test_support::{assert_close, cases, relative_l2};
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -256,20 +256,7 @@ mod tests {
 
     #[test]
     fn matches_the_definition() {
-        for (per_block, g) in [
-            // Even and odd sizes, padding 1 ("same"), 0 and 2 (a stride-1 input gradient).
-            (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
-            (1024, geometry_2d(2, 5, 3, (9, 11), 3, 1, 1, 1)),
-            (1024, geometry_2d(1, 4, 6, (7, 12), 3, 1, 0, 1)),
-            (1024, geometry_2d(2, 3, 2, (6, 5), 3, 1, 2, 1)),
-            (1024, geometry_2d(1, 2, 3, (3, 3), 3, 1, 1, 1)),
-            (1024, geometry_2d(1, 2, 3, (1, 1), 3, 1, 1, 1)),
-            // Many blocks (run in parallel), blocks that end inside a tile row and a short last
-            // one; one block per item (its transforms and products in parallel).
-            (3, geometry_2d(3, 17, 18, (13, 15), 3, 1, 1, 1)),
-            (7, geometry_2d(1, 6, 5, (21, 9), 3, 1, 1, 1)),
-            (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
-        ] {
+        for (per_block, g) in cases() {
             check(g, per_block);
         }
     }

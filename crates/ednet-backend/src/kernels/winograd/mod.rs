@@ -319,6 +319,25 @@ fn grow(buffer: &mut Vec<f32>, len: usize) {
 mod test_support {
     use super::super::weight_grad::ConvGeometry;
 
+    /// Geometries of the forward and weight-gradient tests, with blocks of at most this many
+    /// tiles: even and odd sizes, padding 1 ("same"), 0 and 2 (a stride-1 input gradient), a
+    /// one-pixel input; many blocks (run in parallel, or accumulated), blocks that end inside a
+    /// tile row and a short last one; one block per item.
+    pub(super) fn cases() -> Vec<(usize, ConvGeometry)> {
+        use crate::kernels::test_support::geometry_2d;
+        vec![
+            (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
+            (1024, geometry_2d(2, 5, 3, (9, 11), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 4, 6, (7, 12), 3, 1, 0, 1)),
+            (1024, geometry_2d(2, 3, 2, (6, 5), 3, 1, 2, 1)),
+            (1024, geometry_2d(1, 2, 3, (3, 3), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 2, 3, (1, 1), 3, 1, 1, 1)),
+            (3, geometry_2d(3, 17, 18, (13, 15), 3, 1, 1, 1)),
+            (7, geometry_2d(1, 6, 5, (21, 9), 3, 1, 1, 1)),
+            (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
+        ]
+    }
+
     /// Relative L2 distance of `a` from the reference `b`.
     pub(super) fn relative_l2(a: &[f32], b: &[f64]) -> f64 {
         let num: f64 = a.iter().zip(b).map(|(a, b)| (*a as f64 - b).powi(2)).sum();
@@ -395,86 +414,17 @@ mod tests {
 
     #[test]
     fn faster_only_for_unit_stride_3x3_with_enough_work() {
-        assert!(measured_faster(&geometry_2d(
-            1,
-            128,
-            128,
-            (32, 32),
-            3,
-            1,
-            1,
-            1
-        )));
-        assert!(measured_faster(&geometry_2d(
-            1,
-            256,
-            128,
-            (34, 34),
-            3,
-            1,
-            0,
-            1
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            128,
-            128,
-            (32, 32),
-            3,
-            2,
-            1,
-            1
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            128,
-            128,
-            (32, 32),
-            3,
-            1,
-            2,
-            2
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            128,
-            128,
-            (32, 32),
-            5,
-            1,
-            2,
-            1
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            128,
-            1,
-            (32, 32),
-            3,
-            1,
-            1,
-            1
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            64,
-            128,
-            (32, 32),
-            3,
-            1,
-            1,
-            1
-        )));
-        assert!(!measured_faster(&geometry_2d(
-            1,
-            128,
-            128,
-            (16, 16),
-            3,
-            1,
-            1,
-            1
-        )));
+        // (in, out channels), input size, kernel, stride, padding, dilation.
+        let faster =
+            |(ci, co), size, k, s, p, d| measured_faster(&geometry_2d(1, ci, co, size, k, s, p, d));
+        assert!(faster((128, 128), (32, 32), 3, 1, 1, 1));
+        assert!(faster((256, 128), (34, 34), 3, 1, 0, 1));
+        assert!(!faster((128, 128), (32, 32), 3, 2, 1, 1));
+        assert!(!faster((128, 128), (32, 32), 3, 1, 2, 2));
+        assert!(!faster((128, 128), (32, 32), 5, 1, 2, 1));
+        assert!(!faster((128, 1), (32, 32), 3, 1, 1, 1));
+        assert!(!faster((64, 128), (32, 32), 3, 1, 1, 1));
+        assert!(!faster((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!measured_faster(&geometry_3d()));
     }
 }

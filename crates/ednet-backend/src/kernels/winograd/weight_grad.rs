@@ -138,7 +138,7 @@ unsafe fn transform_grads(
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_close, relative_l2};
+    use super::super::test_support::{assert_close, cases, relative_l2};
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -191,17 +191,7 @@ mod tests {
 
     #[test]
     fn matches_the_definition() {
-        for (per_block, g) in [
-            (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
-            (1024, geometry_2d(2, 5, 3, (9, 11), 3, 1, 1, 1)),
-            (1024, geometry_2d(1, 4, 6, (7, 12), 3, 1, 0, 1)),
-            (1024, geometry_2d(2, 3, 2, (6, 5), 3, 1, 2, 1)),
-            (1024, geometry_2d(1, 2, 3, (1, 1), 3, 1, 1, 1)),
-            // Several blocks per item, ending inside a tile row, accumulated.
-            (3, geometry_2d(3, 17, 18, (13, 15), 3, 1, 1, 1)),
-            (7, geometry_2d(1, 6, 5, (21, 9), 3, 1, 1, 1)),
-            (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
-        ] {
+        for (per_block, g) in cases() {
             check(g, per_block);
         }
     }
