@@ -105,12 +105,12 @@ fn main() {
         let dy = values(co * h * w, 3);
         let forward = compare(
             rounds,
-            || conv_forward::direct(&g, &x, &wt),
+            || conv_forward::conv_forward(&g, &x, &wt),
             || winograd::conv3x3(&g, &x, &wt),
         );
         let backward = compare(
             rounds,
-            || weight_grad::direct(&g, &x, &dy),
+            || weight_grad::conv_weight_grad(&g, &x, &dy),
             || winograd::conv3x3_weight_grad(&g, &x, &dy),
         );
         let used = if winograd::measured_faster(&g) {

@@ -12,14 +12,9 @@ use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
-/// Always [`direct`]: the Winograd forward ([`super::winograd::conv3x3`]) measured faster on
-/// some layers but not end to end, and raised peak memory.
+/// (The Winograd forward, [`super::winograd::conv3x3`], measured faster on some layers but
+/// not end to end, and raised peak memory: it is not used here.)
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    direct(geometry, x, w)
-}
-
-/// Convolution as im2col + matrix products, whatever the kernel.
-pub fn direct(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     forward_tiled(geometry, x, w, TILE_FLOATS)
 }
 

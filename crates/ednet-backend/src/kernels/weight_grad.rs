@@ -133,14 +133,9 @@ pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
+/// (The Winograd weight gradient, [`super::winograd::conv3x3_weight_grad`], measured slower
+/// for most of EDNet's layers: it is not used here.)
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    direct(geometry, x, dy)
-}
-
-/// [`conv_weight_grad`] as im2col + matrix products, the one implementation used (the
-/// Winograd weight gradient, [`super::winograd::conv3x3_weight_grad`], measured slower for
-/// most of EDNet's layers).
-pub fn direct(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     weight_grad_tiled(geometry, x, dy, TILE_FLOATS)
 }
 

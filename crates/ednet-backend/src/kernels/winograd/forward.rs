@@ -204,7 +204,7 @@ impl Forward<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_close, cases, relative_l2};
+    use super::super::test_support::{assert_as_accurate, assert_close, cases};
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -245,13 +245,8 @@ mod tests {
         let fast = conv3x3_blocked(&g, &x, &w, per_block);
         let slow = naive(&g, &x, &w);
         assert_close("forward", &g, &fast, &slow);
-        // About as accurate as the direct f32 convolution (im2col + GEMM).
-        let direct = super::super::super::conv_forward::direct(&g, &x, &w);
-        let (e_fast, e_direct) = (relative_l2(&fast, &slow), relative_l2(&direct, &slow));
-        assert!(
-            e_fast <= 3.0 * e_direct + 1e-7,
-            "{g:?}: Winograd error {e_fast:e}, direct {e_direct:e}"
-        );
+        let im2col = super::super::super::conv_forward::conv_forward(&g, &x, &w);
+        assert_as_accurate(&g, &fast, &im2col, &slow);
     }
 
     #[test]

@@ -345,6 +345,16 @@ mod test_support {
         (num / den).sqrt()
     }
 
+    /// Asserts that `fast` (Winograd) is about as accurate against the f64 reference `slow`
+    /// as `im2col` (the im2col + GEMM result): relative L2 errors within 3x (plus 1e-7).
+    pub(super) fn assert_as_accurate(g: &ConvGeometry, fast: &[f32], im2col: &[f32], slow: &[f64]) {
+        let (e_fast, e_im2col) = (relative_l2(fast, slow), relative_l2(im2col, slow));
+        assert!(
+            e_fast <= 3.0 * e_im2col + 1e-7,
+            "{g:?}: Winograd error {e_fast:e}, im2col {e_im2col:e}"
+        );
+    }
+
     /// Asserts `fast` within 1e-5 of `slow` at every element, relative to the largest
     /// reference value (at least 1): a weight gradient's sums cancel, so single elements can be
     /// far smaller than the terms they add up.

@@ -138,7 +138,7 @@ unsafe fn transform_grads(
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_close, cases, relative_l2};
+    use super::super::test_support::{assert_as_accurate, assert_close, cases};
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -179,14 +179,9 @@ mod tests {
         let dy = values(g.batch * g.out_channels * g.output_len(), 12);
         let fast = weight_grad_blocked(&g, &x, &dy, per_block);
         let slow = naive(&g, &x, &dy);
-        // About as accurate as the im2col weight gradient.
-        let direct = super::super::super::weight_grad::direct(&g, &x, &dy);
-        let (e_fast, e_direct) = (relative_l2(&fast, &slow), relative_l2(&direct, &slow));
         assert_close("weight gradient", &g, &fast, &slow);
-        assert!(
-            e_fast <= 3.0 * e_direct + 1e-7,
-            "{g:?}: Winograd error {e_fast:e}, direct {e_direct:e}"
-        );
+        let im2col = super::super::super::weight_grad::conv_weight_grad(&g, &x, &dy);
+        assert_as_accurate(&g, &fast, &im2col, &slow);
     }
 
     #[test]
