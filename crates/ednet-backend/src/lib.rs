@@ -10,6 +10,7 @@
 //! - [`ops`]: operations rewritten so that they run forward and backward on every backend
 //!   (workarounds for the GPU backends' gaps).
 //! - [`resources`]: peak memory of the process.
+//! - [`random`]: one thread at a time on the CPU backends' shared random generator.
 //! - `autotune` (GPU builds): how hard CubeCL autotunes (less on software devices).
 //! - [`cli`]: the command-line arguments every binary shares (backend, threads).
 //! - [`testing`]: the GPU device for test suites, or a clear skip.
@@ -21,6 +22,7 @@ pub mod cpu;
 pub mod device;
 pub mod kernels;
 pub mod ops;
+pub mod random;
 pub mod resources;
 pub mod testing;
 

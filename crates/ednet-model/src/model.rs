@@ -228,7 +228,8 @@ impl EdNet {
     /// device, because they are drawn on the CPU ([`initialisation_device`]) and then moved
     /// to `device`. Parameters are materialised in module order right away, so the values do
     /// not depend on what the caller does first, and their ids are path-derived
-    /// ([`EdNet::with_stable_param_ids`]).
+    /// ([`EdNet::with_stable_param_ids`]). Safe to call from several threads at once: the
+    /// draws hold [`ednet_backend::random::exclusive_draws`].
     pub fn new_seeded(config: &EdNetConfig, device: &Device, seed: u64) -> Self {
         // Another device than the CPU one draws there and moves the weights over.
         // Drawn with `device`'s autodiff context: a tensor moved to another device keeps its
@@ -243,9 +244,14 @@ impl EdNet {
                 }
             });
         let draw_on = cpu.clone().unwrap_or_else(|| device.clone());
-        draw_on.seed(seed);
-        let model = Self::new(config, &draw_on);
-        model.visit(&mut Materialise);
+        // The generator is the process's: no other thread draws between the seed and the
+        // last weight.
+        let model = ednet_backend::random::exclusive_draws(|| {
+            draw_on.seed(seed);
+            let model = Self::new(config, &draw_on);
+            model.visit(&mut Materialise);
+            model
+        });
         let model = if cpu.is_some() {
             model.fork(device)
         } else {

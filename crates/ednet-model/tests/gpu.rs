@@ -14,20 +14,12 @@ fn gpu() -> Option<Device> {
     gpu_or_skip(false)
 }
 
-/// Seeding sets burn-flex's one global generator: every test holds this lock while it seeds
-/// and draws, or a test running beside it draws from its sequence (the seeded-network test
-/// failed so, while the one-channel test drew its inputs).
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn seeding_lock() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-/// `draw()` run holding the seeding lock, which is released before the test goes on: the
-/// slow GPU work of one test runs beside another's.
+/// `draw()` (seeding burn-flex's one global generator and drawing from it) while no other
+/// test draws, or a test running beside it takes numbers from its sequence (the
+/// seeded-network test failed so, while the one-channel test drew its inputs). The turn ends
+/// before the test goes on: the slow GPU work of one test runs beside another's.
 fn drawn<T>(draw: impl FnOnce() -> T) -> T {
-    let _serial = seeding_lock();
-    draw()
+    ednet_backend::random::exclusive_draws(draw)
 }
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -47,60 +39,82 @@ fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
     Tensor::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &cpu)
 }
 
-#[test]
-fn every_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
-    eval_forward_agrees(Variant::ALL.map(|v| (v, (64, 128))));
+/// One test per variant and size, so that they run beside each other (on lavapipe each
+/// spends minutes compiling and tuning its new kernels, mostly on one core).
+macro_rules! eval_forward_tests {
+    ($($test:ident: $variant:ident at $h:literal x $w:literal;)*) => {
+        $(
+            #[test]
+            fn $test() {
+                eval_forward_agrees(Variant::$variant, ($h, $w));
+            }
+        )*
+        /// The variants the tests above run at 64 x 128.
+        const AT_64_X_128: &[Variant] = &[$(Variant::$variant),*];
+    };
 }
 
-/// A second size, as a test of its own so that it runs beside the others.
-#[test]
-fn the_default_variant_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
-    eval_forward_agrees([(Variant::F, (128, 256))]);
+eval_forward_tests! {
+    nrs_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Nrs at 64 x 128;
+    nrco_predicts_on_the_gpu_what_it_predicts_on_the_cpu: NrCo at 64 x 128;
+    nr_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Nr at 64 x 128;
+    na_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Na at 64 x 128;
+    ns_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Ns at 64 x 128;
+    f_predicts_on_the_gpu_what_it_predicts_on_the_cpu: F at 64 x 128;
 }
 
-/// The eval-mode forward of each variant at each size on the GPU against burn-flex: every
+/// A second size for the default variant.
+#[test]
+fn f_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
+    eval_forward_agrees(Variant::F, (128, 256));
+}
+
+#[test]
+fn every_variant_has_its_gpu_forward_test() {
+    assert_eq!(AT_64_X_128, Variant::ALL);
+}
+
+/// The eval-mode forward of `variant` at `h` x `w` on the GPU against burn-flex: every
 /// output scale within a relative L2 of 1e-4.
-fn eval_forward_agrees(cases: impl IntoIterator<Item = (Variant, (usize, usize))>) {
+fn eval_forward_agrees(variant: Variant, (h, w): (usize, usize)) {
     let Some(gpu) = gpu() else { return };
     let cpu = Device::flex();
-    for (variant, (h, w)) in cases {
-        let started = std::time::Instant::now();
-        let (model, left, right) = drawn(|| {
-            let config = EdNetConfig::with_variant(variant);
-            (
-                EdNet::new_seeded(&config, &cpu, 11),
-                input(h, w, 1),
-                input(h, w, 2),
-            )
-        });
-        let on_gpu = model.clone().fork(&gpu);
-        let expected = model.forward_multiscale(left.clone(), right.clone());
-        let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
-        for (scale, (a, b)) in got
-            .into_vec()
-            .into_iter()
-            .zip(expected.into_vec())
-            .enumerate()
-        {
-            let error = relative_l2(&values(a), &values(b));
-            assert!(
-                error < 1e-4,
-                "{} at {h} x {w}, output {scale}: relative L2 {error:e}",
-                variant.name()
-            );
-        }
-        eprintln!(
-            "{} at {h} x {w}: {:.1} s",
-            variant.name(),
-            started.elapsed().as_secs_f64()
+    let started = std::time::Instant::now();
+    let (model, left, right) = drawn(|| {
+        let config = EdNetConfig::with_variant(variant);
+        (
+            EdNet::new_seeded(&config, &cpu, 11),
+            input(h, w, 1),
+            input(h, w, 2),
+        )
+    });
+    let on_gpu = model.clone().fork(&gpu);
+    let expected = model.forward_multiscale(left.clone(), right.clone());
+    let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
+    for (scale, (a, b)) in got
+        .into_vec()
+        .into_iter()
+        .zip(expected.into_vec())
+        .enumerate()
+    {
+        let error = relative_l2(&values(a), &values(b));
+        assert!(
+            error < 1e-4,
+            "{} at {h} x {w}, output {scale}: relative L2 {error:e}",
+            variant.name()
         );
     }
+    eprintln!(
+        "{} at {h} x {w}: {:.1} s",
+        variant.name(),
+        started.elapsed().as_secs_f64()
+    );
 }
 
 #[test]
 fn a_seed_is_one_network_on_every_backend() {
     let Some(gpu) = gpu() else { return };
-    let _serial = seeding_lock();
+    // Each seeded network is drawn in one turn of the generator.
     let config = EdNetConfig::default();
     let on_cpu = EdNet::new_seeded(&config, &Device::flex(), 5);
     let on_gpu = EdNet::new_seeded(&config, &gpu, 5);

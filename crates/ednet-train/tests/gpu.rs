@@ -28,7 +28,7 @@ fn gpu() -> Option<Device> {
     gpu_or_skip(true)
 }
 
-/// Network initialisation seeds the global generator: one network at a time.
+/// The slow GPU tests run one at a time (each keeps the software device busy).
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {

@@ -6,7 +6,7 @@ use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::optim::adam;
 use ednet_train::step::{StepError, train_step};
 
-mod common;
+use crate::common;
 
 fn one_batch() -> ednet_data::loader::Batch {
     common::tiny_batch(2, (64, 128), 1)
@@ -44,7 +44,7 @@ fn a_batch_without_ground_truth_is_refused() {
     let device = Device::flex().autodiff();
     let mut batch = one_batch();
     batch.disparity = None;
-    let model = EdNet::new(&EdNetConfig::default(), &device);
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 0);
     let (_, result) = train_step(
         model,
         &mut adam(0.9, 0.999),
@@ -62,7 +62,7 @@ fn a_non_finite_loss_stops_the_step_and_names_the_batch() {
     let device = Device::flex().autodiff();
     let mut batch = one_batch();
     batch.left[0] = f32::NAN;
-    let model = EdNet::new(&EdNetConfig::default(), &device);
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 0);
     let (_, result) = train_step(
         model,
         &mut adam(0.9, 0.999),

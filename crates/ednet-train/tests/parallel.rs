@@ -1,6 +1,6 @@
 //! Data-parallel steps on two (CPU) devices against one step on the whole batch.
 
-mod common;
+use crate::common;
 
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
@@ -10,10 +10,6 @@ use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::loss::{MaskedTarget, multiscale_loss};
 use ednet_train::optim::adam;
 use ednet_train::step::{batch_views, data_parallel_gradients, split_ranges, train_step_parallel};
-
-/// Network initialisation seeds the backend's global generator: build one network at a
-/// time.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// A batch of one sample, twice: each half then has the whole batch's batch-norm
 /// statistics, so splitting it must not change the loss or the gradient. The crop is
@@ -54,7 +50,6 @@ fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
 
 #[test]
 fn two_devices_give_the_loss_and_gradients_of_one() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     let batch = doubled_batch();
     let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 3);
@@ -115,7 +110,6 @@ fn two_devices_give_the_loss_and_gradients_of_one() {
 
 #[test]
 fn a_data_parallel_step_updates_the_network() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     let batch = doubled_batch();
     let mut model = EdNet::new_seeded(&EdNetConfig::default(), &device, 4);

@@ -7,10 +7,6 @@ use ednet_train::checkpoint::{self, read_state};
 use ednet_train::config::TrainConfig;
 use ednet_train::run::{Ending, RunOptions, train};
 
-/// Network initialisation seeds the backend's global generator, so runs that must agree
-/// bit for bit are not built while another test draws from it.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 /// The smoke config, 2 epochs of 4 steps on 64 x 64 crops, no validation.
 fn config(extra: &[&str]) -> TrainConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
@@ -57,7 +53,6 @@ fn resume(run_dir: &Path, overrides: &[&str]) -> ednet_train::run::RunSummary {
 
 #[test]
 fn resumed_runs_reproduce_the_uninterrupted_losses() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let reference = tempfile::tempdir().unwrap();
     let summary = train(&config(&[]), reference.path(), &RunOptions::default()).unwrap();
     assert_eq!((summary.steps, summary.ending), (8, Ending::Finished));
@@ -109,7 +104,6 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
 
 #[test]
 fn resuming_needs_a_checkpoint_and_the_same_seed() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let options = RunOptions {
         resume: true,

@@ -1,0 +1,13 @@
+//! The training crate's integration tests (its GPU suite is `tests/gpu.rs`), one binary: it
+//! links the whole Burn stack once, and the slow tests of different files run beside each
+//! other (each mostly keeps one core busy on small inputs).
+
+mod common;
+
+mod ablation;
+mod cli;
+mod configs;
+mod overfit;
+mod parallel;
+mod resume;
+mod run;
