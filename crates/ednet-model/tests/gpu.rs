@@ -33,6 +33,18 @@ fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
     (diff / norm.max(1e-30)).sqrt()
 }
 
+/// Each output scale of the GPU (`got`) within a relative L2 of 1e-4 of burn-flex's.
+fn assert_every_scale_agrees(got: Vec<Tensor<4>>, expected: Vec<Tensor<4>>, what: &str) {
+    assert_eq!(got.len(), expected.len());
+    for (scale, (a, b)) in got.into_iter().zip(expected).enumerate() {
+        let error = relative_l2(&values(a), &values(b));
+        assert!(
+            error < 1e-4,
+            "{what}, output {scale}: relative L2 {error:e}"
+        );
+    }
+}
+
 fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
     let cpu = Device::flex();
     cpu.seed(seed);
@@ -91,19 +103,8 @@ fn eval_forward_agrees(variant: Variant, (h, w): (usize, usize)) {
     let on_gpu = model.clone().fork(&gpu);
     let expected = model.forward_multiscale(left.clone(), right.clone());
     let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
-    for (scale, (a, b)) in got
-        .into_vec()
-        .into_iter()
-        .zip(expected.into_vec())
-        .enumerate()
-    {
-        let error = relative_l2(&values(a), &values(b));
-        assert!(
-            error < 1e-4,
-            "{} at {h} x {w}, output {scale}: relative L2 {error:e}",
-            variant.name()
-        );
-    }
+    let what = format!("{} at {h} x {w}", variant.name());
+    assert_every_scale_agrees(got.into_vec(), expected.into_vec(), &what);
     eprintln!(
         "{} at {h} x {w}: {:.1} s",
         variant.name(),
@@ -266,18 +267,7 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
         left.to_device(&gpu).autodiff(),
         right.to_device(&gpu).autodiff(),
     );
-    for (scale, (a, b)) in got
-        .into_vec()
-        .into_iter()
-        .zip(expected.into_vec())
-        .enumerate()
-    {
-        let error = relative_l2(&values(a), &values(b));
-        assert!(
-            error < 1e-4,
-            "training output {scale}: relative L2 {error:e}"
-        );
-    }
+    assert_every_scale_agrees(got.into_vec(), expected.into_vec(), "training");
 }
 
 /// A convolution with one output channel and a tracked weight, followed by a fused chain
