@@ -257,17 +257,7 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
 fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let one = common::tiny_batch(1, (128, 256), 2);
-    let twice = |v: &Vec<f32>| [v.clone(), v.clone()].concat();
-    let batch = Batch {
-        index: 0,
-        names: vec![one.names[0].clone(), one.names[0].clone()],
-        height: one.height,
-        width: one.width,
-        left: twice(&one.left),
-        right: twice(&one.right),
-        disparity: one.disparity.as_ref().map(twice),
-    };
+    let batch = common::doubled_batch();
     let model = EdNet::new_seeded(&EdNetConfig::default(), &gpu, 3);
     let (whole, single) = loss_and_grads(&model, &batch, &gpu);
     let (split, mut summed) = data_parallel_gradients(

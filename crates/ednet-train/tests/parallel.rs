@@ -4,31 +4,11 @@ use crate::common;
 
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
-use ednet_data::loader::Batch;
 use ednet_model::{EdNet, EdNetConfig};
 use ednet_train::loss::SCENEFLOW_WEIGHTS;
 use ednet_train::loss::{MaskedTarget, multiscale_loss};
 use ednet_train::optim::adam;
 use ednet_train::step::{batch_views, data_parallel_gradients, split_ranges, train_step_parallel};
-
-/// A batch of one sample, twice: each half then has the whole batch's batch-norm
-/// statistics, so splitting it must not change the loss or the gradient. The crop is
-/// 128 x 256 because at 64 x 128 the 1/64 features are 1 x 2 pixels, where batch norm of
-/// one sample is degenerate (its output does not depend on its input) and gradients through
-/// it are rounding noise.
-fn doubled_batch() -> Batch {
-    let one = common::tiny_batch(1, (128, 256), 2);
-    let twice = |v: &Vec<f32>| [v.clone(), v.clone()].concat();
-    Batch {
-        index: 0,
-        names: vec![one.names[0].clone(), one.names[0].clone()],
-        height: one.height,
-        width: one.width,
-        left: twice(&one.left),
-        right: twice(&one.right),
-        disparity: one.disparity.as_ref().map(twice),
-    }
-}
 
 #[test]
 fn ranges_split_evenly() {
@@ -51,7 +31,7 @@ fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
 #[test]
 fn two_devices_give_the_loss_and_gradients_of_one() {
     let device = Device::flex().autodiff();
-    let batch = doubled_batch();
+    let batch = common::doubled_batch();
     let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 3);
 
     // The whole batch on one device.
@@ -111,7 +91,7 @@ fn two_devices_give_the_loss_and_gradients_of_one() {
 #[test]
 fn a_data_parallel_step_updates_the_network() {
     let device = Device::flex().autodiff();
-    let batch = doubled_batch();
+    let batch = common::doubled_batch();
     let mut model = EdNet::new_seeded(&EdNetConfig::default(), &device, 4);
     let mut optimizer = adam(0.9, 0.999);
     let mut losses = Vec::new();
