@@ -12,7 +12,7 @@ use std::process::Command;
 
 use burn::module::{Module, ModuleVisitor, Param, ParamId};
 use burn::optim::GradientsParams;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use ednet_backend::testing::{gpu_backend_under_test, gpu_or_skip};
 use ednet_data::dataset::{DatasetSpec, Pass, Split};
 use ednet_data::loader::Batch;
@@ -85,6 +85,31 @@ fn loss_and_grads(model: &EdNet, batch: &Batch, device: &Device) -> (f64, Gradie
     (value, GradientsParams::from_grads(loss.backward(), model))
 }
 
+/// Every float parameter's dotted module path (`conv4.conv2.weight`, ...), by id.
+fn names(model: &EdNet) -> BTreeMap<ParamId, String> {
+    struct Names {
+        path: Vec<String>,
+        out: BTreeMap<ParamId, String>,
+    }
+    impl ModuleVisitor for Names {
+        fn enter_module(&mut self, name: &str, _container_type: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _name: &str, _container_type: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.out.insert(param.id, self.path.join("."));
+        }
+    }
+    let mut names = Names {
+        path: Vec::new(),
+        out: BTreeMap::new(),
+    };
+    model.visit(&mut names);
+    names.out
+}
+
 /// Per tensor, how far `got` is from `expected`, in relative L2.
 fn errors(
     got: &BTreeMap<ParamId, Vec<f32>>,
@@ -106,6 +131,7 @@ fn errors(
 /// Returns how many tensors met `floor` outright.
 fn assert_within_noise(
     what: &str,
+    names: &BTreeMap<ParamId, String>,
     got: &BTreeMap<ParamId, Vec<f32>>,
     expected: &BTreeMap<ParamId, Vec<f32>>,
     noise: &BTreeMap<ParamId, f64>,
@@ -113,14 +139,22 @@ fn assert_within_noise(
 ) -> usize {
     let mut within_floor = 0;
     let mut outside = Vec::new();
+    let mut by_ratio = Vec::new();
     for (id, error) in errors(got, expected) {
+        let line = format!(
+            "{}: relative L2 {error:.2e} (burn-flex's own noise {:.2e})",
+            names[&id], noise[&id]
+        );
         if error > floor.max(5.0 * noise[&id]) {
-            outside.push(format!(
-                "{id}: relative L2 {error:.2e} (burn-flex's own noise {:.2e})",
-                noise[&id]
-            ));
+            outside.push(line.clone());
         }
         within_floor += usize::from(error <= floor);
+        by_ratio.push((error / noise[&id].max(1e-30), line));
+    }
+    // The tensors furthest from burn-flex relative to its own noise, for the log.
+    by_ratio.sort_by(|a, b| b.0.total_cmp(&a.0));
+    for (ratio, line) in by_ratio.iter().take(8) {
+        eprintln!("{what}: {ratio:.1} x noise: {line}");
     }
     assert!(
         outside.is_empty(),
@@ -183,8 +217,9 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// (relative), and every gradient and every parameter after Adam within 1e-3 / 1e-4 (relative
 /// L2 per tensor) or, where burn-flex itself is less stable than that, within 5 times
 /// burn-flex's own spread, measured in the same test: the batch in reverse sample order (every
-/// sum over the batch taken in another order) and two one-ulp perturbations of the images.
-/// That spread is large for two kinds of tensors of an untrained EDNet: the biases of
+/// sum over the batch taken in another order), two one-ulp perturbations of the images, and
+/// the step with Burn's own operations in place of `ednet_backend::kernels` (a second CPU
+/// implementation of every convolution and batch norm). That spread is large for two kinds of tensors of an untrained EDNet: the biases of
 /// convolutions followed by batch normalisation (their exact gradient is zero, so what is left
 /// is rounding; relative spread ~1.5) and the weights at 1/64 scale, where batch statistics
 /// are taken over a few values (`conv6.shortcut.conv.weight`: 4.5e-2 at 128 x 256 on
@@ -193,9 +228,9 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// CubeCL); without the plain strides of one-channel convolution outputs the loss read 279.3
 /// on wgpu against 44.2 on burn-flex.
 #[test]
-#[ignore = "open on lavapipe: the loss agrees within 1e-4, but conv4.conv2.weight's gradient is \
-            5.2e-3 off burn-flex against a burn-flex spread of 5.9e-4 (reversed batch order \
-            included); 757 s on lavapipe; see README \"GPU\""]
+#[ignore = "open on lavapipe: the loss agrees within 1e-4, but the conv4 block's gradients are \
+            4.7e-3 to 5.5e-3 off burn-flex, 7.5 to 9.6 x its spread (Burn's own CPU ops \
+            included), reduced to the encoder test below; 679 s on lavapipe"]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
@@ -210,11 +245,17 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (cpu_loss - gpu_loss).abs() <= 1e-4 * cpu_loss,
         "{cpu_loss} vs {gpu_loss}"
     );
-    // burn-flex's own spread: the batch summed in another order, and under one-ulp nudges.
-    let perturbed: Vec<GradientsParams> = [reversed(&batch), nudged(&batch, 0), nudged(&batch, 1)]
-        .iter()
-        .map(|b| loss_and_grads(&model, b, &cpu).1)
-        .collect();
+    // burn-flex's own spread: the batch summed in another order, under one-ulp nudges, and
+    // with Burn's own operations in place of ours (other blocking, other summation order).
+    let mut perturbed: Vec<GradientsParams> =
+        [reversed(&batch), nudged(&batch, 0), nudged(&batch, 1)]
+            .iter()
+            .map(|b| loss_and_grads(&model, b, &cpu).1)
+            .collect();
+    perturbed.push(ednet_backend::kernels::with_burn_ops(|| {
+        loss_and_grads(&model, &batch, &cpu).1
+    }));
+    let names = names(&model);
     let expected = parameters(&model, Some(&cpu_grads));
     let noise = largest(
         perturbed
@@ -223,7 +264,7 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
             .collect(),
     );
     let got = parameters(&on_gpu, Some(&gpu_grads));
-    let within = assert_within_noise("gradient", &got, &expected, &noise, 1e-3);
+    let within = assert_within_noise("gradient", &names, &got, &expected, &noise, 1e-3);
     eprintln!("gradients within 1e-3: {within} of {}", expected.len());
 
     // One Adam step from those gradients, as `train_step` takes it.
@@ -242,7 +283,14 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
             .map(|p| errors(p, &after_cpu))
             .collect(),
     );
-    let within = assert_within_noise("parameter after Adam", &after_gpu, &after_cpu, &noise, 1e-4);
+    let within = assert_within_noise(
+        "parameter after Adam",
+        &names,
+        &after_gpu,
+        &after_cpu,
+        &noise,
+        1e-4,
+    );
     eprintln!(
         "parameters after Adam within 1e-4: {within} of {}",
         after_cpu.len()
@@ -382,4 +430,72 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     let q = predict_pair(&load(&cpu), &left, &right, &cpu).unwrap();
     let error = relative_l2(&p.data, &q.data);
     assert!(error < 1e-4, "prediction relative L2 {error:e}");
+}
+
+/// Values in [-1, 1) from a fixed formula: the same on every backend, no generator drawn.
+fn fixed_pattern(len: usize, salt: f32) -> Vec<f32> {
+    (0..len)
+        .map(|i| ((i as f32 * 0.7548 + salt).sin() * 43_758.547).fract())
+        .collect()
+}
+
+/// The 2-D aggregation encoder alone (conv3_1 .. conv6_1), from the real cost volume of the
+/// tiny batch, with a loss weighting each of its four outputs by a fixed pattern: every
+/// parameter's gradient on the GPU within 5 times burn-flex's own spread (Burn's operations in
+/// place of ours, and a one-ulp nudge of the volume), or within 1e-4. The reduction of the
+/// whole-step test's failure to the smallest graph found: measured on lavapipe (170 s, most of
+/// it tuning), `conv4.bn1.bias` is 4.0e-3 off (77 x burn-flex's spread of 5.2e-5),
+/// `conv4.conv1.weight` 3.1e-3 (57 x) and every `conv3_1` tensor ~2.2e-3 (45 x), the same on a
+/// second GPU run in the process (deterministic), while `conv4.conv2.weight`, `conv4_1.*` and
+/// deeper are within 1.7-2.8 x. The same conv4 block written out op by op, on the same input
+/// (`conv3_1`'s output copied, with or without a gradient for it), is within 2.2 x everywhere,
+/// and so are the block and conv4 -> conv4_1 alone: what differs is `conv3_1` computed inside
+/// the graph.
+#[test]
+#[ignore = "open on lavapipe: conv4.bn1.bias 4.0e-3 off burn-flex (77 x its spread), see the doc \
+            comment; 170 s on lavapipe"]
+fn the_aggregation_encoders_gradients_on_the_gpu_equal_the_cpus() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cpu = Device::flex().autodiff();
+    let batch = common::tiny_batch(2, (64, 128), 1);
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
+    let (left, right) = batch_views(&batch, &cpu);
+    let (l, r) = (model.features(left), model.features(right));
+    let volume = model.cost_volume(l.conv3, r.conv3);
+    let shape: [usize; 4] = volume.dims();
+    let volume = values(volume);
+    let gradients = |model: &EdNet, device: &Device, volume: &[f32]| {
+        let v = Tensor::<4>::from_data(TensorData::new(volume.to_vec(), shape), device);
+        let a = model.aggregation(v);
+        let outputs = [a.conv3_1, a.conv4_1, a.conv5_1, a.conv6_1];
+        let loss = outputs
+            .into_iter()
+            .enumerate()
+            .map(|(k, t)| {
+                let dims: [usize; 4] = t.dims();
+                let weights = fixed_pattern(dims.iter().product(), k as f32);
+                (t * Tensor::<4>::from_data(TensorData::new(weights, dims), device)).sum()
+            })
+            .reduce(|a, b| a + b)
+            .unwrap();
+        let grads = GradientsParams::from_grads(loss.backward(), model);
+        parameters(model, Some(&grads))
+    };
+    let expected = gradients(&model, &cpu, &volume);
+    let nudged: Vec<f32> = volume
+        .iter()
+        .enumerate()
+        .map(|(i, v)| v * (1.0 + (((i * 7) % 3) as f32 - 1.0) * f32::EPSILON))
+        .collect();
+    let spread = largest(vec![
+        errors(
+            &ednet_backend::kernels::with_burn_ops(|| gradients(&model, &cpu, &volume)),
+            &expected,
+        ),
+        errors(&gradients(&model, &cpu, &nudged), &expected),
+    ]);
+    let got = gradients(&model.clone().fork(&gpu), &gpu, &volume);
+    let within = assert_within_noise("gradient", &names(&model), &got, &expected, &spread, 1e-4);
+    eprintln!("gradients within 1e-4: {within} of {}", expected.len());
 }

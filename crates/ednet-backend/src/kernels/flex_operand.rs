@@ -20,8 +20,12 @@ pub(super) enum Operand {
     Tracked(AdTensor),
 }
 
-/// `t` as an [`Operand`], or `None` when it is on another backend or not f32.
+/// `t` as an [`Operand`], or `None` when it is on another backend, not f32, or the calling
+/// thread is inside [`super::with_burn_ops`].
 pub(super) fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
+    if super::burn_ops_only() {
+        return None;
+    }
     let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
     if let Ok(p) = t.clone().try_into_primitive::<Flex>() {
         return is_f32(&p).then_some(Operand::Plain(p));
@@ -63,5 +67,27 @@ mod tests {
         let as_f64 = x.cast(DType::F64);
         assert!(operand(&as_f64).is_none());
         assert!(operand(&y.cast(DType::F64)).is_none());
+    }
+
+    #[test]
+    fn inside_with_burn_ops_nothing_is_an_operand_and_the_setting_is_restored() {
+        let device = Device::flex();
+        let x = Tensor::<2>::ones([2, 3], &device);
+        super::super::with_burn_ops(|| {
+            assert!(operand(&x).is_none());
+            super::super::with_burn_ops(|| assert!(operand(&x).is_none()));
+            // Still off after the nested call ends.
+            assert!(operand(&x).is_none());
+            // Another thread keeps the kernels.
+            let y = x.clone();
+            std::thread::spawn(move || assert!(plain(&y).is_some()))
+                .join()
+                .unwrap();
+        });
+        assert!(plain(&x).is_some());
+        let panicked =
+            std::panic::catch_unwind(|| super::super::with_burn_ops(|| panic!("inside")));
+        assert!(panicked.is_err());
+        assert!(plain(&x).is_some(), "a panic inside restores the kernels");
     }
 }

@@ -26,9 +26,37 @@ mod uninit;
 pub mod weight_grad;
 pub mod winograd;
 
+use std::cell::Cell;
+
 use burn::tensor::Tensor;
 use burn::tensor::module::BatchNormTrainOutput;
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
+
+thread_local! {
+    /// Whether this thread's calls go to Burn's own operations ([`with_burn_ops`]).
+    static BURN_OPS_ONLY: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with this module's burn-flex kernels switched off on the calling thread: every
+/// function here then calls Burn's own operation, as it does on other backends. This gives a
+/// second CPU implementation of every operation (other blocking, other summation order) to
+/// measure how far two correct f32 computations of the same network differ. A nested call
+/// and a panic inside `f` restore the previous setting; other threads are not affected.
+pub fn with_burn_ops<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            BURN_OPS_ONLY.with(|only| only.set(self.0));
+        }
+    }
+    let _restore = Restore(BURN_OPS_ONLY.with(|only| only.replace(true)));
+    f()
+}
+
+/// Whether the calling thread is inside [`with_burn_ops`].
+pub fn burn_ops_only() -> bool {
+    BURN_OPS_ONLY.with(Cell::get)
+}
 
 /// `burn::tensor::module::conv2d`, with the fast forward and gradients where they apply
 /// (burn-flex f32 tensors, one group).
