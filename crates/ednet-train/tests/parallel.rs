@@ -28,10 +28,17 @@ fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
     (diff / norm).sqrt()
 }
 
+/// One sample, [`common::twice`]. The crop is 128 x 256 because at 64 x 128 the 1/64 features of one
+/// sample are 1 x 2 pixels, where batch norm is degenerate (its output does not depend on its
+/// input) and gradients through it are rounding noise.
+fn doubled_batch() -> ednet_data::loader::Batch {
+    common::twice(&common::tiny_batch(1, (128, 256), 2))
+}
+
 #[test]
 fn two_devices_give_the_loss_and_gradients_of_one() {
     let device = Device::flex().autodiff();
-    let batch = common::doubled_batch();
+    let batch = doubled_batch();
     let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 3);
 
     // The whole batch on one device.
@@ -91,7 +98,7 @@ fn two_devices_give_the_loss_and_gradients_of_one() {
 #[test]
 fn a_data_parallel_step_updates_the_network() {
     let device = Device::flex().autodiff();
-    let batch = common::doubled_batch();
+    let batch = doubled_batch();
     let mut model = EdNet::new_seeded(&EdNetConfig::default(), &device, 4);
     let mut optimizer = adam(0.9, 0.999);
     let mut losses = Vec::new();

@@ -27,21 +27,17 @@ pub fn tiny_batch(batch_size: usize, crop: (usize, usize), seed: u64) -> Batch {
     loader.epoch(0, 0).next().unwrap().unwrap()
 }
 
-/// A batch of one sample, twice: each half then has the whole batch's batch-norm
-/// statistics, so splitting it must not change the loss or the gradient. The crop is
-/// 128 x 256 because at 64 x 128 the 1/64 features are 1 x 2 pixels, where batch norm of
-/// one sample is degenerate (its output does not depend on its input) and gradients through
-/// it are rounding noise.
-pub fn doubled_batch() -> Batch {
-    let one = tiny_batch(1, (128, 256), 2);
+/// `batch` followed by itself: each half has the whole batch's batch-norm statistics (the
+/// same samples), so splitting the batch in two must not change the loss or the gradients.
+pub fn twice(batch: &Batch) -> Batch {
     let twice = |v: &Vec<f32>| [v.clone(), v.clone()].concat();
     Batch {
-        index: 0,
-        names: vec![one.names[0].clone(), one.names[0].clone()],
-        height: one.height,
-        width: one.width,
-        left: twice(&one.left),
-        right: twice(&one.right),
-        disparity: one.disparity.as_ref().map(twice),
+        index: batch.index,
+        names: [batch.names.clone(), batch.names.clone()].concat(),
+        height: batch.height,
+        width: batch.width,
+        left: twice(&batch.left),
+        right: twice(&batch.right),
+        disparity: batch.disparity.as_ref().map(twice),
     }
 }
