@@ -474,9 +474,9 @@ fn train_cli(args: &[&str]) -> std::process::Output {
 /// `ednet-train --backend wgpu` on the smoke config for two steps, resumed for two more;
 /// its checkpoint evaluated and run on a pair on the GPU agree with the CPU.
 #[test]
-#[ignore = "slow on a software device (each ednet-train process tunes every training shape \
-            again: its first step alone took over 7 minutes on lavapipe, 2 cores), so not in CI; run with \
-            --include-ignored (scripts/gpu-check.sh does)"]
+#[ignore = "slow on a software device: each ednet-train process tunes every training shape \
+            again (1,921 s in all on lavapipe, 2 cores: 14 minutes per process), so not in CI; \
+            run with --include-ignored (scripts/gpu-check.sh does)"]
 fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     let Some(gpu) = gpu() else { return };
     let dir = tempfile::tempdir().unwrap();
