@@ -37,11 +37,18 @@ log() { echo "gpu-check: $*" >&2; }
 # lavapipe cannot run the vulkan feature's SPIR-V shaders (it crashes in
 # vkCreateComputePipelines), and with that feature wgpu would pick SPIR-V too: on a
 # software device only the wgpu feature is built.
+# Without vulkaninfo (package vulkan-tools), a machine with neither an NVIDIA device node nor
+# a DRM render node has no hardware GPU either: only a software device can be there.
 software=0
-if command -v vulkaninfo >/dev/null && vulkaninfo --summary 2>/dev/null | grep -q "PHYSICAL_DEVICE_TYPE_CPU" \
-    && ! vulkaninfo --summary 2>/dev/null | grep -qE "PHYSICAL_DEVICE_TYPE_(DISCRETE|INTEGRATED)_GPU"; then
+if command -v vulkaninfo >/dev/null; then
+    if vulkaninfo --summary 2>/dev/null | grep -q "PHYSICAL_DEVICE_TYPE_CPU" \
+        && ! vulkaninfo --summary 2>/dev/null | grep -qE "PHYSICAL_DEVICE_TYPE_(DISCRETE|INTEGRATED)_GPU"; then
+        software=1
+    fi
+elif ! compgen -G "/dev/nvidia[0-9]*" >/dev/null && ! compgen -G "/dev/dri/renderD*" >/dev/null; then
     software=1
 fi
+[ "$software" = 1 ] && log "no hardware GPU found: a software Vulkan device (e.g. lavapipe) is assumed"
 if [ "$software" = 1 ]; then features=wgpu; backends="wgpu"; else features=vulkan; backends="wgpu vulkan"; fi
 log "building the $features feature (${profile[*]:-dev profile})"
 if ! cargo build "${profile[@]}" --workspace --features "$features" >"$work/build.log" 2>&1; then
@@ -90,11 +97,12 @@ gpus=$(command -v nvidia-smi >/dev/null && nvidia-smi -L 2>/dev/null | wc -l || 
 timings=""
 bench() {
     local name=$1; shift
-    if "$bin/ednet-bench" "$@" --runs "$runs" --json "$work/$name.json" >&2; then
+    if "$bin/ednet-bench" "$@" --runs "$runs" --json "$work/$name.json" >&2 2>"$work/$name.err"; then
         timings="$timings${timings:+, }$(cat "$work/$name.json")"
     else
         log "$name failed"
     fi
+    cat "$work/$name.err" >&2
 }
 for backend in $backends; do
     for size in $sizes_infer; do
@@ -110,8 +118,11 @@ else
     dp="skipped (one GPU)"
 fi
 
-device=$(vulkaninfo --summary 2>/dev/null | grep -m1 deviceName | sed 's/.*= //' || true)
-[ -z "$device" ] && device=$(nvidia-smi -L 2>/dev/null | head -1 || echo unknown)
+# The adapter the benchmarks ran on, as they print it ("wgpu: running on NAME (TYPE, ...)").
+device=$(cat "$work"/*.err 2>/dev/null | grep -m1 -o "running on .*" | sed 's/^running on //; s/"/\\"/g')
+[ -z "$device" ] && device=$(vulkaninfo --summary 2>/dev/null | grep -m1 deviceName | sed 's/.*= //')
+[ -z "$device" ] && device=$(nvidia-smi -L 2>/dev/null | head -1)
+[ -z "$device" ] && device=unknown
 cat >"$out" <<EOF
 {"device": "$device", "small": $small, "features": "$features", "cuda": "$cuda",
  "suites": {$suites}, "data_parallel": "$dp",

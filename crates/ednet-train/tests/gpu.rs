@@ -1,7 +1,7 @@
 //! Training on a GPU backend (wgpu) against burn-flex: one step's loss, every parameter's
 //! gradient and the parameters after Adam; data-parallel steps on two device handles; and
-//! `ednet-train --backend wgpu` end to end (steps, a resume, evaluation and inference of its
-//! checkpoint). Runs when built with `--features wgpu` and a Vulkan device exists (lavapipe in
+//! the smoke run end to end on the GPU (steps, a resume, evaluation and inference of its
+//! checkpoint; in this process, and through `ednet-train --backend wgpu` processes). Runs when built with `--features wgpu` and a Vulkan device exists (lavapipe in
 //! CI); says why it skipped otherwise.
 
 mod common;
@@ -20,15 +20,18 @@ use ednet_eval::evaluate::{ModelEvalOptions, evaluate_model};
 use ednet_eval::inference::predict_pair;
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig};
+use ednet_train::config::TrainConfig;
 use ednet_train::loss::{MaskedTarget, SCENEFLOW_WEIGHTS, multiscale_loss};
 use ednet_train::optim::adam;
+use ednet_train::run::{Ending, RunOptions, resume_config, train};
 use ednet_train::step::{batch_views, data_parallel_gradients};
 
 fn gpu() -> Option<Device> {
     gpu_or_skip(true)
 }
 
-/// The slow GPU tests run one at a time (each keeps the software device busy).
+/// The slow GPU tests run one at a time (each keeps the software device busy), and all on the
+/// training shapes that the first of them has CubeCL tune.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -287,8 +290,9 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// flipping, see [`at_gpu_rounding_level`]); without the matrix-form bilinear resize this
 /// panicked in the backward pass (no bilinear interpolate backward on CubeCL); without the
 /// plain strides of one-channel convolution outputs the loss read 279.3 on wgpu against 44.2
-/// on burn-flex. About 10 minutes on lavapipe (2 cores), nearly all of it CubeCL tuning the
-/// training shapes, which the next test reuses.
+/// on burn-flex. On lavapipe (2 cores) the first of this file's GPU tests to take [`SERIAL`]
+/// spends about 10 minutes with CubeCL tuning the training shapes (64 x 128, batch 2); the
+/// others reuse the tuning.
 #[test]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };
@@ -464,79 +468,39 @@ fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     );
 }
 
-fn train_cli(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_ednet-train"))
-        .args(args)
-        .output()
-        .expect("ednet-train runs")
+/// The smoke config's overrides of the GPU runs: 64 x 128 crops (the step test's shapes,
+/// which this process has tuned by then), no validation, `steps` steps on the backend under
+/// test.
+fn smoke_overrides(steps: usize) -> Vec<String> {
+    vec![
+        format!("train.backend={:?}", gpu_backend_under_test().name()),
+        "train.crop=[64, 128]".into(),
+        "validation.at_start=false".into(),
+        "validation.every_epochs=0".into(),
+        format!("train.max_steps={steps}"),
+    ]
 }
 
-/// `ednet-train --backend wgpu` on the smoke config for two steps, resumed for two more;
-/// its checkpoint evaluated and run on a pair on the GPU agree with the CPU.
-#[test]
-#[ignore = "slow on a software device: each ednet-train process tunes every training shape \
-            again (1,921 s in all on lavapipe, 2 cores: 14 minutes per process), so not in CI; \
-            run with --include-ignored (scripts/gpu-check.sh does)"]
-fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
-    let Some(gpu) = gpu() else { return };
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
-    let common_args = [
-        "--set=train.crop=[64, 128]",
-        "--set=validation.at_start=false",
-        "--set=validation.every_epochs=0",
-        "--progress",
-        "quiet",
-    ];
-    let first = train_cli(
-        &[
-            &[
-                "--config",
-                config.to_str().unwrap(),
-                "--out",
-                run.to_str().unwrap(),
-                "--backend",
-                gpu_backend_under_test().name(),
-                "--set=train.max_steps=2",
-            ][..],
-            &common_args[..],
-        ]
-        .concat(),
-    );
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
-    let resumed = train_cli(
-        &[
-            &["--resume", run.to_str().unwrap(), "--set=train.max_steps=4"][..],
-            &common_args[..],
-        ]
-        .concat(),
-    );
-    assert!(
-        resumed.status.success(),
-        "{}",
-        String::from_utf8_lossy(&resumed.stderr)
-    );
-    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
-    let steps: Vec<serde_json::Value> = metrics
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .filter(|v: &serde_json::Value| v.get("step").is_some())
-        .collect();
-    assert_eq!(steps.len(), 4, "{metrics}");
-    assert!(
-        steps
-            .iter()
-            .all(|s| s["loss"].as_f64().unwrap().is_finite())
-    );
+fn smoke_config() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml")
+}
 
-    // The checkpoint on the GPU and on the CPU: the same evaluation and the same prediction.
+/// The loss of every step record of a run's `metrics.jsonl`, in order.
+fn step_losses(run: &Path) -> Vec<f64> {
+    let metrics = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
+    metrics
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v.get("step").is_some())
+        .map(|v| v["loss"].as_f64().unwrap())
+        .collect()
+}
+
+/// A run's latest checkpoint evaluated on the validation split and run on a pair on the GPU
+/// (`gpu`, without autodiff) agrees with the same on burn-flex: EPE within 1e-3 (relative),
+/// the prediction within 1e-4 relative L2.
+fn assert_checkpoint_agrees_with_the_cpu(run: &Path, gpu: &Device) {
     let checkpoint = run.join("checkpoints/latest");
-    let plain_gpu = gpu.clone().inner();
     let cpu = Device::flex();
     let load = |device: &Device| {
         load_weights(EdNet::new(&EdNetConfig::default(), device), &checkpoint).unwrap()
@@ -554,16 +518,114 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
         benchmark: None,
         visualize: None,
     };
-    let on_gpu = evaluate_model(&load(&plain_gpu), &samples, &plain_gpu, &options, |_| {}).unwrap();
+    let on_gpu = evaluate_model(&load(gpu), &samples, gpu, &options, |_| {}).unwrap();
     let on_cpu = evaluate_model(&load(&cpu), &samples, &cpu, &options, |_| {}).unwrap();
     let (a, b) = (on_gpu.pooled.epe.unwrap(), on_cpu.pooled.epe.unwrap());
     assert!((a - b).abs() <= 1e-3 * b.max(1.0), "EPE {a} vs {b}");
     let left = ednet_data::image_io::read_rgb(&samples[0].left).unwrap();
     let right = ednet_data::image_io::read_rgb(&samples[0].right).unwrap();
-    let p = predict_pair(&load(&plain_gpu), &left, &right, &plain_gpu).unwrap();
+    let p = predict_pair(&load(gpu), &left, &right, gpu).unwrap();
     let q = predict_pair(&load(&cpu), &left, &right, &cpu).unwrap();
     let error = relative_l2(&p.data, &q.data);
+    eprintln!("checkpoint on the GPU: EPE {a} (burn-flex {b}), prediction relative L2 {error:e}");
     assert!(error < 1e-4, "prediction relative L2 {error:e}");
+}
+
+/// The smoke run on the GPU through the calls `ednet-train` makes (`TrainConfig::load` with
+/// `--backend`'s override, `run::train`, `run::resume_config` for `--resume`), in this
+/// process so that the step test's tuning is reused (a new `ednet-train` process tunes every
+/// shape again: see the next test): two steps, resumed for two more, give the losses of four
+/// uninterrupted steps (within 1e-5; on one device the same kernels run, measured equal);
+/// then the checkpoint's evaluation and prediction on the GPU agree with burn-flex's.
+/// Without the matrix-form resize the first step panicked (no bilinear interpolate backward
+/// on CubeCL).
+#[test]
+fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let (run, whole) = (dir.path().join("run"), dir.path().join("whole"));
+    let first = TrainConfig::load(&smoke_config(), &smoke_overrides(2)).unwrap();
+    let summary = train(&first, &run, &RunOptions::default()).unwrap();
+    assert_eq!((summary.steps, summary.ending), (2, Ending::StepLimit));
+    let resumed = resume_config(&run, &["train.max_steps=4".into()]).unwrap();
+    let options = RunOptions {
+        resume: true,
+        ..RunOptions::default()
+    };
+    let summary = train(&resumed, &run, &options).unwrap();
+    assert_eq!((summary.steps, summary.ending), (4, Ending::StepLimit));
+    let uninterrupted = TrainConfig::load(&smoke_config(), &smoke_overrides(4)).unwrap();
+    train(&uninterrupted, &whole, &RunOptions::default()).unwrap();
+
+    let (got, expected) = (step_losses(&run), step_losses(&whole));
+    eprintln!("losses: resumed {got:?}, uninterrupted {expected:?}");
+    assert_eq!(got.len(), 4);
+    assert_eq!(expected.len(), 4);
+    for (a, b) in got.iter().zip(&expected) {
+        assert!(
+            a.is_finite() && (a - b).abs() <= 1e-5 * b.abs(),
+            "{got:?} vs {expected:?}"
+        );
+    }
+    assert_checkpoint_agrees_with_the_cpu(&run, &gpu.inner());
+}
+
+fn train_cli(args: &[String]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .args(args)
+        .output()
+        .expect("ednet-train runs")
+}
+
+/// The same smoke run as the previous test through `ednet-train --backend ...` processes:
+/// two steps, then `--resume` for two more.
+#[test]
+#[ignore = "slow on a software device: each ednet-train process tunes every training shape \
+            again (1,921 s in all on lavapipe, 2 cores: 14 minutes per process), so not in CI \
+            (the previous test runs the same calls in-process); run with --include-ignored \
+            (scripts/gpu-check.sh does)"]
+fn the_smoke_run_of_the_cli_trains_and_resumes_on_the_gpu() {
+    let Some(gpu) = gpu() else { return };
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let run_arg = run.to_str().unwrap().to_string();
+    // Everything but the backend, which goes through the command-line flag.
+    let sets = |steps| {
+        smoke_overrides(steps)
+            .into_iter()
+            .skip(1)
+            .map(|s| format!("--set={s}"))
+            .collect::<Vec<_>>()
+    };
+    let backend = gpu_backend_under_test().name().to_string();
+    let mut args = vec!["--config".into(), smoke_config().to_str().unwrap().into()];
+    args.extend(["--out".into(), run_arg.clone(), "--backend".into(), backend]);
+    args.extend(sets(2));
+    args.extend(["--progress".into(), "quiet".into()]);
+    let first = train_cli(&args);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let mut args = vec!["--resume".into(), run_arg];
+    args.extend([
+        "--set=train.max_steps=4".into(),
+        "--progress".into(),
+        "quiet".into(),
+    ]);
+    let resumed = train_cli(&args);
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    let losses = step_losses(&run);
+    assert_eq!(losses.len(), 4, "{losses:?}");
+    assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
+    assert_checkpoint_agrees_with_the_cpu(&run, &gpu.inner());
 }
 
 /// Values in [-1, 1) from a fixed formula: the same on every backend, no generator drawn.
