@@ -205,7 +205,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
         }
     }
     times.sort_by(f64::total_cmp);
-    let median = times[times.len() / 2];
+    let median = median_of_sorted(&times);
     let rss = peak_rss_mb();
     // What the device's allocator holds after the runs: its high-water mark, as it keeps
     // freed pages for reuse (`None` on the CPU backends, which do not report it).
@@ -248,7 +248,18 @@ fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
         })
         .collect();
     times.sort_by(f64::total_cmp);
-    times[times.len() / 2]
+    median_of_sorted(&times)
+}
+
+/// The median of sorted, non-empty `values`: the middle one, or the mean of the middle two
+/// for an even count (so that two runs report their mean, not the slower one).
+fn median_of_sorted(values: &[f64]) -> f64 {
+    let mid = values.len() / 2;
+    if values.len().is_multiple_of(2) {
+        (values[mid - 1] + values[mid]) / 2.0
+    } else {
+        values[mid]
+    }
 }
 
 fn sync(t: Tensor<4>) {
@@ -313,4 +324,17 @@ fn profile(c: Common) -> Result<()> {
     }
     println!("| sum of stages | {total:.0} | |");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median_of_sorted;
+
+    #[test]
+    fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {
+        assert_eq!(median_of_sorted(&[7.0]), 7.0);
+        assert_eq!(median_of_sorted(&[1.0, 2.0, 9.0]), 2.0);
+        assert_eq!(median_of_sorted(&[8888.0, 15957.0]), 12422.5);
+        assert_eq!(median_of_sorted(&[1.0, 2.0, 4.0, 100.0]), 3.0);
+    }
 }
