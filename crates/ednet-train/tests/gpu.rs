@@ -1,8 +1,9 @@
 //! Training on a GPU backend (wgpu) against burn-flex: one step's loss, every parameter's
 //! gradient and the parameters after Adam; data-parallel steps on two device handles; and
 //! the smoke run end to end on the GPU (steps, a resume, evaluation and inference of its
-//! checkpoint; in this process, and through `ednet-train --backend wgpu` processes). Runs when built with `--features wgpu` and a Vulkan device exists (lavapipe in
-//! CI); says why it skipped otherwise.
+//! checkpoint; in this process, and through `ednet-train --backend wgpu` processes). Runs
+//! when built with `--features wgpu` and a Vulkan device exists (lavapipe in CI); says why
+//! it skipped otherwise.
 
 mod common;
 
@@ -468,12 +469,10 @@ fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     );
 }
 
-/// The smoke config's overrides of the GPU runs: 64 x 128 crops (the step test's shapes,
-/// which this process has tuned by then), no validation, `steps` steps on the backend under
-/// test.
+/// The smoke config's overrides of the GPU runs but the backend: 64 x 128 crops (the step
+/// test's shapes, which this process has tuned by then), no validation, `steps` steps.
 fn smoke_overrides(steps: usize) -> Vec<String> {
     vec![
-        format!("train.backend={:?}", gpu_backend_under_test().name()),
         "train.crop=[64, 128]".into(),
         "validation.at_start=false".into(),
         "validation.every_epochs=0".into(),
@@ -545,7 +544,16 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let (run, whole) = (dir.path().join("run"), dir.path().join("whole"));
-    let first = TrainConfig::load(&smoke_config(), &smoke_overrides(2)).unwrap();
+    // What `--backend` adds to the overrides.
+    let on_gpu = |steps| {
+        let mut overrides = smoke_overrides(steps);
+        overrides.push(format!(
+            "train.backend={:?}",
+            gpu_backend_under_test().name()
+        ));
+        overrides
+    };
+    let first = TrainConfig::load(&smoke_config(), &on_gpu(2)).unwrap();
     let summary = train(&first, &run, &RunOptions::default()).unwrap();
     assert_eq!((summary.steps, summary.ending), (2, Ending::StepLimit));
     let resumed = resume_config(&run, &["train.max_steps=4".into()]).unwrap();
@@ -555,7 +563,7 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
     };
     let summary = train(&resumed, &run, &options).unwrap();
     assert_eq!((summary.steps, summary.ending), (4, Ending::StepLimit));
-    let uninterrupted = TrainConfig::load(&smoke_config(), &smoke_overrides(4)).unwrap();
+    let uninterrupted = TrainConfig::load(&smoke_config(), &on_gpu(4)).unwrap();
     train(&uninterrupted, &whole, &RunOptions::default()).unwrap();
 
     let (got, expected) = (step_losses(&run), step_losses(&whole));
@@ -591,13 +599,10 @@ fn the_smoke_run_of_the_cli_trains_and_resumes_on_the_gpu() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let run_arg = run.to_str().unwrap().to_string();
-    // Everything but the backend, which goes through the command-line flag.
     let sets = |steps| {
         smoke_overrides(steps)
             .into_iter()
-            .skip(1)
             .map(|s| format!("--set={s}"))
-            .collect::<Vec<_>>()
     };
     let backend = gpu_backend_under_test().name().to_string();
     let mut args = vec!["--config".into(), smoke_config().to_str().unwrap().into()];
