@@ -1,4 +1,4 @@
-//! The training crate's integration tests (its GPU suite is `tests/gpu.rs`), one binary: it
+//! The training crate's integration tests (its GPU suite is `tests/gpu/`), one binary: it
 //! links the whole Burn stack once, and the slow tests of different files run beside each
 //! other (each mostly keeps one core busy on small inputs).
 

@@ -1,8 +1,7 @@
-//! The network on a GPU backend (wgpu) against burn-flex: the same weights and input give
-//! the same outputs, at every scale, for every variant; seeded initialisation is the same
-//! network on every backend; the warp reads its grid correctly. Runs when the crate is built
-//! with `--features wgpu` and a Vulkan device exists (lavapipe in CI); says why it skipped
-//! otherwise.
+//! The network on the GPU against burn-flex: the same weights and input give the same
+//! outputs, at every scale, for every variant; seeded initialisation is the same network on
+//! every backend; the warp reads its grid correctly; every operation of the training graph
+//! has burn-flex's gradient.
 
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
@@ -10,8 +9,20 @@ use ednet_backend::testing::gpu_or_skip;
 use ednet_model::blocks::warp::warp_right_to_left;
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
+use crate::{relative_l2, values};
+
 fn gpu() -> Option<Device> {
     gpu_or_skip(false)
+}
+
+/// The network's tests take turns on the device. On lavapipe most of their time is CubeCL
+/// tuning the shapes they share, and two tests that meet an untuned shape at once both tune
+/// it (measured: EDNet-NA's forward took 200 s beside EDNet-F's, 14 s after it). The
+/// training tests take their own turns (`crate::training::SERIAL`) on other shapes, so one
+/// test of each runs at a time.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    TURN.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// `draw()` (seeding burn-flex's one global generator and drawing from it) while no other
@@ -20,17 +31,6 @@ fn gpu() -> Option<Device> {
 /// before the test goes on: the slow GPU work of one test runs beside another's.
 fn drawn<T>(draw: impl FnOnce() -> T) -> T {
     ednet_backend::random::exclusive_draws(draw)
-}
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
-}
-
-fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
-    let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
-    (diff / norm.max(1e-30)).sqrt()
 }
 
 /// Each output scale of the GPU (`got`) within a relative L2 of 1e-4 of burn-flex's.
@@ -90,6 +90,7 @@ fn every_variant_has_its_gpu_forward_test() {
 /// output scale within a relative L2 of 1e-4.
 fn eval_forward_agrees(variant: Variant, (h, w): (usize, usize)) {
     let Some(gpu) = gpu() else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex();
     let started = std::time::Instant::now();
     let (model, left, right) = drawn(|| {
@@ -115,6 +116,7 @@ fn eval_forward_agrees(variant: Variant, (h, w): (usize, usize)) {
 #[test]
 fn a_seed_is_one_network_on_every_backend() {
     let Some(gpu) = gpu() else { return };
+    let _turn = one_at_a_time();
     // Each seeded network is drawn in one turn of the generator.
     let config = EdNetConfig::default();
     let on_cpu = EdNet::new_seeded(&config, &Device::flex(), 5);
@@ -130,6 +132,7 @@ fn a_seed_is_one_network_on_every_backend() {
 #[test]
 fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
     let Some(gpu) = gpu() else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex();
     let (right, disp) = drawn(|| {
         cpu.seed(3);
@@ -153,6 +156,7 @@ fn the_warp_agrees_with_the_cpu_on_a_real_displacement() {
 #[test]
 fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
     let Some(_gpu) = gpu() else { return };
+    let _turn = one_at_a_time();
     let kind = ednet_backend::testing::gpu_backend_under_test();
     let described = ednet_backend::device::describe_gpu(kind).unwrap_or_default();
     let software = described.contains("(Cpu,");
@@ -170,6 +174,7 @@ fn a_software_device_tunes_lightly_and_a_gpu_as_cubecl_does() {
 #[test]
 fn batch_norm_with_batch_statistics_agrees_with_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex().autodiff();
     let (x, permuted, gamma, beta, volume, single) = drawn(|| {
         cpu.seed(8);
@@ -229,6 +234,7 @@ fn batch_norm_agrees<const D: usize>(
 #[test]
 fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex().autodiff();
     let (model, left, right) = drawn(|| {
         (
@@ -281,6 +287,7 @@ fn one_channel_convolutions_with_a_tracked_weight_feed_fused_operations_correctl
     use burn::tensor::ops::ConvOptions;
     use ednet_backend::kernels::{conv2d, conv3d};
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex();
     let draw = |shape: Vec<usize>, seed: u64| {
         cpu.seed(seed);
@@ -373,6 +380,7 @@ fn every_operation_of_the_training_graph_has_the_cpu_gradient_on_the_gpu() {
     use ednet_backend::ops::bilinear_resize;
     use ednet_model::blocks::cost_volume::correlation_volume;
     let Some(gpu) = gpu_or_skip(true) else { return };
+    let _turn = one_at_a_time();
     let cpu = Device::flex().autodiff();
     let size = |shape: &[usize]| shape.iter().product::<usize>();
     let x4 = [2, 6, 10, 14];

@@ -1,0 +1,29 @@
+//! The GPU suite: the network and its training on a GPU backend (wgpu; `EDNET_GPU_BACKEND`
+//! picks another) against burn-flex. Runs when built with `--features wgpu` and a Vulkan
+//! device exists (lavapipe in CI); says why it skipped otherwise.
+//!
+//! One test binary, so one process: CubeCL compiles and tunes each kernel and shape once for
+//! every test that meets it, and the tests of both files run beside each other. On lavapipe
+//! most of the suite's time is that tuning (it runs every candidate kernel once per shape),
+//! and a process of its own for the network's tests tuned the 128 x 256 evaluation shapes a
+//! second time.
+
+#[path = "../common/mod.rs"]
+mod common;
+
+mod gradients;
+mod network;
+mod training;
+
+use burn::tensor::Tensor;
+
+fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+    let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+    (diff / norm.max(1e-30)).sqrt()
+}
