@@ -127,7 +127,7 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// flipping, see [`at_gpu_rounding_level`]); without the matrix-form bilinear resize this
 /// panicked in the backward pass (no bilinear interpolate backward on CubeCL); without the
 /// plain strides of one-channel convolution outputs the loss read 279.3 on wgpu against 44.2
-/// on burn-flex. On lavapipe (2 cores) the first of this file's GPU tests to take [`SERIAL`]
+/// on burn-flex. On lavapipe (2 cores) this test, the first of the suite's to take [`SERIAL`],
 /// spends about 10 minutes with CubeCL tuning the training shapes (64 x 128, batch 2); the
 /// others reuse the tuning.
 #[test]

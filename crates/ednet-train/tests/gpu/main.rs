@@ -3,10 +3,10 @@
 //! device exists (lavapipe in CI); says why it skipped otherwise.
 //!
 //! One test binary, so one process: CubeCL compiles and tunes each kernel and shape once for
-//! every test that meets it, and the tests of both files run beside each other. On lavapipe
-//! most of the suite's time is that tuning (it runs every candidate kernel once per shape),
-//! and a process of its own for the network's tests tuned the 128 x 256 evaluation shapes a
-//! second time.
+//! every test that meets it, and one of the network's tests runs beside one training test.
+//! On lavapipe most of the suite's time is that tuning (it runs every candidate kernel once
+//! per shape), and a process of its own for the network's tests tuned the 128 x 256
+//! evaluation shapes a second time.
 
 #[path = "../common/mod.rs"]
 mod common;

@@ -51,8 +51,8 @@ fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
     Tensor::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &cpu)
 }
 
-/// One test per variant and size, so that they run beside each other (on lavapipe each
-/// spends minutes compiling and tuning its new kernels, mostly on one core).
+/// One test per variant and size, so that a failure names them. They take turns
+/// ([`one_at_a_time`]): the later ones reuse the kernels the first tuned.
 macro_rules! eval_forward_tests {
     ($($test:ident: $variant:ident at $h:literal x $w:literal;)*) => {
         $(
