@@ -1,7 +1,7 @@
 //! One training step on the GPU against burn-flex: the loss, every parameter's gradient and
 //! the parameters after Adam. The first of the suite's tests (by name, so that it starts at
 //! once beside the network's tests): it has CubeCL tune the training shapes, which
-//! [`crate::training`]'s tests then reuse.
+//! [`crate::training`]'s and [`crate::variants`]' tests then reuse.
 
 use std::collections::BTreeMap;
 

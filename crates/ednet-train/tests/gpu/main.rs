@@ -3,10 +3,11 @@
 //! device exists (lavapipe in CI); says why it skipped otherwise.
 //!
 //! One test binary, so one process: CubeCL compiles and tunes each kernel and shape once for
-//! every test that meets it, and one of the network's tests runs beside one training test.
-//! On lavapipe most of the suite's time is that tuning (it runs every candidate kernel once
-//! per shape), and a process of its own for the network's tests tuned the 128 x 256
-//! evaluation shapes a second time.
+//! every test that meets it. On lavapipe most of the suite's time is that tuning (it runs
+//! every candidate kernel once per shape). The step test ([`gradients`]) has the training
+//! shapes (64 x 128, batch 2) tuned; the tests of [`training`] and [`variants`] have those
+//! shapes too and take their turns after it ([`training::SERIAL`]), while the network's other
+//! tests ([`network`]), on shapes of their own, take theirs beside it.
 
 #[path = "../common/mod.rs"]
 mod common;
@@ -14,6 +15,7 @@ mod common;
 mod gradients;
 mod network;
 mod training;
+mod variants;
 
 use burn::tensor::Tensor;
 

@@ -1,5 +1,5 @@
 //! The network on the GPU against burn-flex: the same weights and input give the same
-//! outputs, at every scale, for every variant; seeded initialisation is the same network on
+//! outputs, at every scale (every variant: [`crate::variants`]); seeded initialisation is the same network on
 //! every backend; the warp reads its grid correctly; every operation of the training graph
 //! has burn-flex's gradient.
 
@@ -11,15 +11,15 @@ use ednet_model::{EdNet, EdNetConfig, Variant};
 
 use crate::{relative_l2, values};
 
-fn gpu() -> Option<Device> {
+pub(crate) fn gpu() -> Option<Device> {
     gpu_or_skip(false)
 }
 
 /// The network's tests take turns on the device. On lavapipe most of their time is CubeCL
 /// tuning the shapes they share, and two tests that meet an untuned shape at once both tune
-/// it (measured: EDNet-NA's forward took 200 s beside EDNet-F's, 14 s after it). The
-/// training tests take their own turns (`crate::training::SERIAL`) on other shapes, so one
-/// test of each runs at a time.
+/// it (measured: EDNet-NA's forward took 200 s beside EDNet-F's, 14 s after it). The tests
+/// on the training shapes take their own turns (`crate::training::SERIAL`), so one test of
+/// each runs at a time.
 fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static TURN: std::sync::Mutex<()> = std::sync::Mutex::new(());
     TURN.lock().unwrap_or_else(|e| e.into_inner())
@@ -45,72 +45,46 @@ fn assert_every_scale_agrees(got: Vec<Tensor<4>>, expected: Vec<Tensor<4>>, what
     }
 }
 
-fn input(h: usize, w: usize, seed: u64) -> Tensor<4> {
+fn input(batch: usize, h: usize, w: usize, seed: u64) -> Tensor<4> {
     let cpu = Device::flex();
     cpu.seed(seed);
-    Tensor::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &cpu)
+    Tensor::random([batch, 3, h, w], Distribution::Normal(0.0, 1.0), &cpu)
 }
 
-/// One test per variant and size, so that a failure names them. They take turns
-/// ([`one_at_a_time`]): the later ones reuse the kernels the first tuned.
-macro_rules! eval_forward_tests {
-    ($($test:ident: $variant:ident at $h:literal x $w:literal;)*) => {
-        $(
-            #[test]
-            fn $test() {
-                eval_forward_agrees(Variant::$variant, ($h, $w));
-            }
-        )*
-        /// The variants the tests above run at 64 x 128.
-        const AT_64_X_128: &[Variant] = &[$(Variant::$variant),*];
-    };
-}
-
-eval_forward_tests! {
-    nrs_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Nrs at 64 x 128;
-    nrco_predicts_on_the_gpu_what_it_predicts_on_the_cpu: NrCo at 64 x 128;
-    nr_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Nr at 64 x 128;
-    na_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Na at 64 x 128;
-    ns_predicts_on_the_gpu_what_it_predicts_on_the_cpu: Ns at 64 x 128;
-    f_predicts_on_the_gpu_what_it_predicts_on_the_cpu: F at 64 x 128;
-}
-
-/// A second size for the default variant.
+/// The default variant at a second size, a batch of one (every variant at 64 x 128:
+/// [`crate::variants`]).
 #[test]
 fn f_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
-    eval_forward_agrees(Variant::F, (128, 256));
-}
-
-#[test]
-fn every_variant_has_its_gpu_forward_test() {
-    assert_eq!(AT_64_X_128, Variant::ALL);
-}
-
-/// The eval-mode forward of `variant` at `h` x `w` on the GPU against burn-flex: every
-/// output scale within a relative L2 of 1e-4.
-fn eval_forward_agrees(variant: Variant, (h, w): (usize, usize)) {
     let Some(gpu) = gpu() else { return };
     let _turn = one_at_a_time();
+    eval_forward_agrees(&gpu, Variant::F, 1, (128, 256));
+}
+
+/// The eval-mode forward of `variant` on `batch` random pairs of `h` x `w` on `gpu` (without
+/// autodiff) against burn-flex: every output scale within a relative L2 of 1e-4. The caller
+/// takes its turn on the device.
+pub(crate) fn eval_forward_agrees(
+    gpu: &Device,
+    variant: Variant,
+    batch: usize,
+    (h, w): (usize, usize),
+) {
     let cpu = Device::flex();
     let started = std::time::Instant::now();
     let (model, left, right) = drawn(|| {
         let config = EdNetConfig::with_variant(variant);
         (
             EdNet::new_seeded(&config, &cpu, 11),
-            input(h, w, 1),
-            input(h, w, 2),
+            input(batch, h, w, 1),
+            input(batch, h, w, 2),
         )
     });
-    let on_gpu = model.clone().fork(&gpu);
+    let on_gpu = model.clone().fork(gpu);
     let expected = model.forward_multiscale(left.clone(), right.clone());
-    let got = on_gpu.forward_multiscale(left.to_device(&gpu), right.to_device(&gpu));
-    let what = format!("{} at {h} x {w}", variant.name());
+    let got = on_gpu.forward_multiscale(left.to_device(gpu), right.to_device(gpu));
+    let what = format!("{} at {batch} x {h} x {w}", variant.name());
     assert_every_scale_agrees(got.into_vec(), expected.into_vec(), &what);
-    eprintln!(
-        "{} at {h} x {w}: {:.1} s",
-        variant.name(),
-        started.elapsed().as_secs_f64()
-    );
+    eprintln!("{what}: {:.1} s", started.elapsed().as_secs_f64());
 }
 
 #[test]
@@ -239,8 +213,8 @@ fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let (model, left, right) = drawn(|| {
         (
             EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21),
-            input(128, 256, 1),
-            input(128, 256, 2),
+            input(1, 128, 256, 1),
+            input(1, 128, 256, 2),
         )
     });
     let on_gpu = model.clone().fork(&gpu);

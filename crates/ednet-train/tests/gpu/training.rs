@@ -29,8 +29,9 @@ pub(crate) fn gpu() -> Option<Device> {
     gpu_or_skip(true)
 }
 
-/// The slow GPU tests run one at a time (each keeps the software device busy), and all on the
-/// training shapes that the first of them has CubeCL tune.
+/// The GPU tests on the training shapes (64 x 128, batch 2) take turns: the first of them,
+/// the step test, has CubeCL tune those shapes, and the others reuse that tuning (two tests
+/// meeting an untuned shape at once would both tune it).
 pub(crate) static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Every float parameter of a module by id, as values.
@@ -250,9 +251,10 @@ fn step_losses(run: &Path) -> Vec<f64> {
         .collect()
 }
 
-/// A run's latest checkpoint evaluated on the validation split and run on a pair on the GPU
-/// (`gpu`, without autodiff) agrees with the same on burn-flex: EPE within 1e-3 (relative),
-/// the prediction within 1e-4 relative L2.
+/// A run's latest checkpoint evaluated on a pair of the validation split and run on the
+/// other pair on the GPU (`gpu`, without autodiff) agrees with the same on burn-flex: EPE
+/// within 1e-3 (relative), the prediction within 1e-4 relative L2. (One pair each: each
+/// 128 x 256 forward takes ~20 s on lavapipe.)
 fn assert_checkpoint_agrees_with_the_cpu(run: &Path, gpu: &Device) {
     let checkpoint = run.join("checkpoints/latest");
     let cpu = Device::flex();
@@ -267,17 +269,22 @@ fn assert_checkpoint_agrees_with_the_cpu(run: &Path, gpu: &Device) {
     }
     .index(Split::Val)
     .unwrap();
+    assert!(
+        samples.len() >= 2,
+        "the tiny validation split has two pairs"
+    );
+    let (predicted, evaluated) = (&samples[0], &samples[1..2]);
     let options = ModelEvalOptions {
         max_disp: 192.0,
         benchmark: None,
         visualize: None,
     };
-    let on_gpu = evaluate_model(&load(gpu), &samples, gpu, &options, |_| {}).unwrap();
-    let on_cpu = evaluate_model(&load(&cpu), &samples, &cpu, &options, |_| {}).unwrap();
+    let on_gpu = evaluate_model(&load(gpu), evaluated, gpu, &options, |_| {}).unwrap();
+    let on_cpu = evaluate_model(&load(&cpu), evaluated, &cpu, &options, |_| {}).unwrap();
     let (a, b) = (on_gpu.pooled.epe.unwrap(), on_cpu.pooled.epe.unwrap());
     assert!((a - b).abs() <= 1e-3 * b.max(1.0), "EPE {a} vs {b}");
-    let left = ednet_data::image_io::read_rgb(&samples[0].left).unwrap();
-    let right = ednet_data::image_io::read_rgb(&samples[0].right).unwrap();
+    let left = ednet_data::image_io::read_rgb(&predicted.left).unwrap();
+    let right = ednet_data::image_io::read_rgb(&predicted.right).unwrap();
     let p = predict_pair(&load(gpu), &left, &right, gpu).unwrap();
     let q = predict_pair(&load(&cpu), &left, &right, &cpu).unwrap();
     let error = relative_l2(&p.data, &q.data);
