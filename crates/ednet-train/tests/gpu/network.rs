@@ -1,7 +1,7 @@
 //! The network on the GPU against burn-flex: the same weights and input give the same
-//! outputs, at every scale (every variant: [`crate::variants`]); seeded initialisation is the same network on
-//! every backend; the warp reads its grid correctly; every operation of the training graph
-//! has burn-flex's gradient.
+//! outputs, at every scale (every variant: [`crate::variants`]); seeded initialisation is the
+//! same network on every backend; the warp reads its grid correctly; every operation of the
+//! training graph has burn-flex's gradient.
 
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
