@@ -1,7 +1,7 @@
 //! The network on the GPU against burn-flex: the same weights and input give the same
 //! outputs, at every scale (every variant: [`crate::variants`]); seeded initialisation is the
 //! same network on every backend; the warp reads its grid correctly; every operation of the
-//! training graph has burn-flex's gradient.
+//! training graph has burn-flex's gradient (ignored on CI, a diagnostic).
 
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
@@ -346,8 +346,11 @@ fn gradients_of(
 /// `ednet_backend::kernels` (2-D at strides 1 and 2, one output channel into a fused chain,
 /// 3-D, transposed), batch norm with batch statistics, the activations, the matrix-form
 /// bilinear resize, the warp and the correlation volume. Every input's gradient within a
-/// relative L2 of 1e-5.
+/// relative L2 of 1e-5. A diagnostic that names the operation when the step test fails, which
+/// checks every parameter's gradient of the whole graph: not on CI (220-370 s on lavapipe,
+/// past its budget), run with `--include-ignored` (as `scripts/gpu-check.sh` does).
 #[test]
+#[ignore = "a diagnostic for the step test, which covers these gradients; 220-370 s on lavapipe"]
 fn every_operation_of_the_training_graph_has_the_cpu_gradient_on_the_gpu() {
     use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
     use ednet_backend::kernels;
