@@ -40,6 +40,8 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32) {
     }
 }
 
+/// Both the burn-flex kernel and the volume built from Burn's operations (the path of every
+/// other backend) against the definition.
 #[test]
 fn correlation_matches_the_loop_definition() {
     let device = Device::flex();
@@ -47,11 +49,15 @@ fn correlation_matches_the_loop_definition() {
     let mut rng = Lcg(1);
     let l = rng.vec(n * c * h * w);
     let r = rng.vec(n * c * h * w);
-    let got = values(correlation_volume(
-        tensor4(l.clone(), [n, c, h, w], &device),
-        tensor4(r.clone(), [n, c, h, w], &device),
-        levels,
-    ));
+    let volume = || {
+        values(correlation_volume(
+            tensor4(l.clone(), [n, c, h, w], &device),
+            tensor4(r.clone(), [n, c, h, w], &device),
+            levels,
+        ))
+    };
+    let got = volume();
+    let from_tensor_ops = ednet_backend::kernels::with_burn_ops(volume);
     let at = |v: &[f32], b: usize, ch: usize, y: usize, x: usize| v[((b * c + ch) * h + y) * w + x];
     let mut expected = vec![0f32; n * levels * h * w];
     for b in 0..n {
@@ -67,6 +73,36 @@ fn correlation_matches_the_loop_definition() {
         }
     }
     assert_close(&got, &expected, 1e-6);
+    assert_close(&from_tensor_ops, &expected, 1e-6);
+}
+
+/// On autodiff burn-flex the kernel's gradients (its own backward) are those of the volume
+/// built from Burn's operations, for a volume with more levels than some rows have columns.
+#[test]
+fn the_correlation_gradient_is_that_of_the_tensor_operations() {
+    let device = Device::flex().autodiff();
+    let (n, c, h, w, levels) = (2, 6, 3, 7, 9);
+    let mut rng = Lcg(5);
+    let (l, r) = (rng.vec(n * c * h * w), rng.vec(n * c * h * w));
+    let weights = rng.vec(n * levels * h * w);
+    let gradients = || {
+        let left = tensor4(l.clone(), [n, c, h, w], &device).require_grad();
+        let right = tensor4(r.clone(), [n, c, h, w], &device).require_grad();
+        let volume = correlation_volume(left.clone(), right.clone(), levels);
+        let loss = (volume.clone() * tensor4(weights.clone(), [n, levels, h, w], &device)).sum();
+        let grads = loss.backward();
+        let grad = |t: &Tensor<4>| values(t.grad(&grads).expect("a gradient"));
+        (values(volume), grad(&left), grad(&right))
+    };
+    let (volume, d_left, d_right) = gradients();
+    let (volume_ref, d_left_ref, d_right_ref) = ednet_backend::kernels::with_burn_ops(gradients);
+    assert_close(&volume, &volume_ref, 1e-6);
+    assert_close(&d_left, &d_left_ref, 1e-5);
+    assert_close(&d_right, &d_right_ref, 1e-5);
+    assert!(
+        d_right.iter().any(|g| g.abs() > 1e-3),
+        "a gradient to check"
+    );
 }
 
 #[test]

@@ -13,8 +13,11 @@
 
 pub mod adam;
 pub mod conv_forward;
+pub mod correlation;
 #[cfg(feature = "flex")]
 mod flex_conv;
+#[cfg(feature = "flex")]
+mod flex_correlation;
 #[cfg(feature = "flex")]
 mod flex_operand;
 #[cfg(feature = "flex")]
@@ -115,6 +118,26 @@ pub fn conv_transpose2d(
         x
     };
     burn::tensor::module::conv_transpose2d(x, weight, bias, options)
+}
+
+/// The correlation cost volume `corr[n, d, y, x] = mean_c(left[n, c, y, x] * right[n, c, y,
+/// x - d])` for `x >= d`, 0 for `x < d`, `d = 0 .. levels - 1` (`[N, C, H, W] x 2 -> [N, levels,
+/// H, W]`), as one operation with its own backward on burn-flex f32 tensors
+/// ([`correlation`]). `Err((left, right))` on every other backend and dtype, and for inputs of
+/// two shapes: the caller then builds the volume from Burn's operations.
+#[allow(clippy::result_large_err)]
+pub fn correlation_volume(
+    left: Tensor<4>,
+    right: Tensor<4>,
+    levels: usize,
+) -> Result<Tensor<4>, (Tensor<4>, Tensor<4>)> {
+    #[cfg(feature = "flex")]
+    return flex_correlation::correlation_volume(left, right, levels);
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = levels;
+        Err((left, right))
+    }
 }
 
 /// `burn::tensor::module::batch_norm_train`: batch normalisation with the batch's own

@@ -36,8 +36,18 @@ fn zero_left_columns(t: Tensor<4>, d: usize) -> Tensor<4> {
 /// Correlation volume: `corr[n, d, y, x] = mean_c(left[n, c, y, x] * right[n, c, y, x - d])`
 /// for `x >= d`, 0 for `x < d`, `d = 0 .. levels - 1`.
 ///
-/// `[N, C, H, W] x 2 -> [N, levels, H, W]`.
+/// `[N, C, H, W] x 2 -> [N, levels, H, W]`. One operation with its own backward on burn-flex
+/// ([`ednet_backend::kernels::correlation_volume`]); built from Burn's operations elsewhere.
 pub fn correlation_volume(left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
+    match ednet_backend::kernels::correlation_volume(left, right, levels) {
+        Ok(volume) => volume,
+        Err((left, right)) => correlation_from_tensor_ops(left, right, levels),
+    }
+}
+
+/// [`correlation_volume`] from Burn's tensor operations: a shifted copy, a product and a
+/// channel mean per level.
+fn correlation_from_tensor_ops(left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
     let slices = (0..levels)
         .map(|d| (left.clone() * shift_right(right.clone(), d)).mean_dim(1))
         .collect();
