@@ -2,7 +2,9 @@
 
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::blocks::batch_norm::BatchNormConfig;
-use ednet_model::blocks::cost_volume::{concatenation_volume, correlation_volume};
+use ednet_model::blocks::cost_volume::{
+    SqueezedConcatenation, concatenation_volume, correlation_volume,
+};
 use ednet_model::blocks::warp::warp_right_to_left;
 use ednet_model::model::upsample2;
 
@@ -304,4 +306,32 @@ fn the_error_map_switch_zeroes_only_the_photometric_error() {
         .map(|(x, y)| (x - y).abs())
         .fold(0f32, f32::max);
     assert!(largest > 1e-2, "the error map changed nothing: {largest}");
+}
+
+/// On plain burn-flex tensors the squeezed volume's first convolution runs without building
+/// the volume; the whole squeezed volume equals that of Burn's operations (the dense
+/// convolution of the built volume) to f32 rounding, with levels beyond some rows' width.
+#[test]
+fn the_squeezed_volume_without_its_concatenation_volume_is_the_same() {
+    let device = Device::flex();
+    let (n, c, h, w) = (2, 6, 5, 10);
+    let module = SqueezedConcatenation::new(2 * c, &device);
+    let mut rng = Lcg(9);
+    let (l, r) = (rng.vec(n * c * h * w), rng.vec(n * c * h * w));
+    for levels in [4, 12] {
+        let squeezed = || {
+            values(module.forward(
+                tensor4(l.clone(), [n, c, h, w], &device),
+                tensor4(r.clone(), [n, c, h, w], &device),
+                levels,
+            ))
+        };
+        let got = squeezed();
+        let dense = ednet_backend::kernels::with_burn_ops(squeezed);
+        let diff: f64 = got.iter().zip(&dense).map(|(a, b)| f64::from(a - b).powi(2)).sum();
+        let norm: f64 = dense.iter().map(|b| f64::from(*b).powi(2)).sum();
+        assert!(norm > 0.0, "a volume to compare");
+        let relative = (diff / norm).sqrt();
+        assert!(relative < 1e-5, "{levels} levels: relative L2 {relative:e}");
+    }
 }

@@ -17,7 +17,7 @@ pub mod correlation;
 #[cfg(feature = "flex")]
 mod flex_conv;
 #[cfg(feature = "flex")]
-mod flex_correlation;
+mod flex_cost_volume;
 #[cfg(feature = "flex")]
 mod flex_operand;
 #[cfg(feature = "flex")]
@@ -26,6 +26,7 @@ pub mod pointwise;
 #[cfg(test)]
 mod test_support;
 mod uninit;
+pub mod volume_conv;
 pub mod weight_grad;
 pub mod winograd;
 
@@ -132,10 +133,31 @@ pub fn correlation_volume(
     levels: usize,
 ) -> Result<Tensor<4>, (Tensor<4>, Tensor<4>)> {
     #[cfg(feature = "flex")]
-    return flex_correlation::correlation_volume(left, right, levels);
+    return flex_cost_volume::correlation_volume(left, right, levels);
     #[cfg(not(feature = "flex"))]
     {
         let _ = levels;
+        Err((left, right))
+    }
+}
+
+/// `conv3d(V, weight)` with a 3 x 3 x 3 kernel, padding 1, stride 1 and no bias, where `V` is
+/// the concatenation volume of `left` and `right` (`[N, C, H, W]` each) over `levels` levels:
+/// `[N, out, levels, H, W]`, computed without building `V` ([`volume_conv`]; 24x fewer
+/// multiply-adds at 24 levels). Plain burn-flex f32 tensors only: `Err((left, right))` for
+/// autodiff tensors (training builds the volume), other backends, dtypes and shapes.
+#[allow(clippy::result_large_err)]
+pub fn concatenation_volume_conv3d(
+    left: Tensor<4>,
+    right: Tensor<4>,
+    weight: &Tensor<5>,
+    levels: usize,
+) -> Result<Tensor<5>, (Tensor<4>, Tensor<4>)> {
+    #[cfg(feature = "flex")]
+    return flex_cost_volume::concatenation_volume_conv3d(left, right, weight, levels);
+    #[cfg(not(feature = "flex"))]
+    {
+        let _ = (weight, levels);
         Err((left, right))
     }
 }

@@ -5,6 +5,7 @@
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
+use ednet_backend::kernels;
 
 use super::batch_norm::{BatchNorm, BatchNormConfig};
 use super::layers::{Conv3d, Conv3dSpec, relu};
@@ -37,9 +38,9 @@ fn zero_left_columns(t: Tensor<4>, d: usize) -> Tensor<4> {
 /// for `x >= d`, 0 for `x < d`, `d = 0 .. levels - 1`.
 ///
 /// `[N, C, H, W] x 2 -> [N, levels, H, W]`. One operation with its own backward on burn-flex
-/// ([`ednet_backend::kernels::correlation_volume`]); built from Burn's operations elsewhere.
+/// ([`kernels::correlation_volume`]); built from Burn's operations elsewhere.
 pub fn correlation_volume(left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
-    match ednet_backend::kernels::correlation_volume(left, right, levels) {
+    match kernels::correlation_volume(left, right, levels) {
         Ok(volume) => volume,
         Err((left, right)) => correlation_from_tensor_ops(left, right, levels),
     }
@@ -85,7 +86,29 @@ pub struct Conv3dBn {
 impl Conv3dBn {
     /// Convolution, BN, ReLU.
     pub fn forward(&self, v: Tensor<5>) -> Tensor<5> {
-        relu(self.bn.forward(self.conv.forward(v)))
+        self.normalise(self.conv.forward(v))
+    }
+
+    /// BN and ReLU of the convolution's output `y`.
+    fn normalise(&self, y: Tensor<5>) -> Tensor<5> {
+        relu(self.bn.forward(y))
+    }
+
+    /// [`Self::forward`] of the concatenation volume of `left` and `right`: on plain
+    /// burn-flex tensors without building the volume
+    /// ([`ednet_backend::kernels::concatenation_volume_conv3d`]), which gives the same
+    /// output to f32 rounding.
+    fn forward_concatenation(&self, left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<5> {
+        let (left, right) = if self.conv.bias.is_none() && self.conv.padding == [1, 1, 1] {
+            let weight = self.conv.weight.val();
+            match kernels::concatenation_volume_conv3d(left, right, &weight, levels) {
+                Ok(y) => return self.normalise(y),
+                Err(inputs) => inputs,
+            }
+        } else {
+            (left, right)
+        };
+        self.forward(concatenation_volume(left, right, levels))
     }
 
     fn new(in_channels: usize, out_channels: usize, device: &Device) -> Self {
@@ -129,8 +152,8 @@ impl SqueezedConcatenation {
     /// Builds the concatenation volume of the compressed features and squeezes it:
     /// `[N, C, H, W] x 2 -> [N, levels, H, W]`.
     pub fn forward(&self, left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<4> {
-        let v = concatenation_volume(left, right, levels);
-        let v = self.block2.forward(self.block1.forward(v));
+        let v = self.block1.forward_concatenation(left, right, levels);
+        let v = self.block2.forward(v);
         self.project.forward(v).squeeze_dim(1)
     }
 }

@@ -1,6 +1,7 @@
-//! The burn-flex operation behind [`super::correlation_volume`]: the
+//! The burn-flex operations behind [`super::correlation_volume`] (the
 //! [`correlation`](super::correlation) kernels on plain tensors, recorded as one autodiff
-//! operation (with its own backward) on autodiff tensors.
+//! operation with its own backward on autodiff tensors) and
+//! [`super::concatenation_volume_conv3d`] (plain tensors only).
 #![allow(clippy::result_large_err)]
 
 use burn::backend::Flex;
@@ -14,7 +15,8 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use super::correlation::{CorrelationShape, correlation_backward, correlation_forward};
-use super::flex_operand::{Ad, Operand, operand};
+use super::flex_operand::{Ad, Operand, operand, plain};
+use super::volume_conv::{VolumeConvShape, concatenation_volume_conv3d as volume_conv};
 
 /// The sizes of correlating `left` with `right` over `levels`; `None` unless both are 4-D of
 /// one shape.
@@ -106,4 +108,42 @@ impl Backward<Flex, 2> for CorrelationBackward {
             }
         }
     }
+}
+
+/// The first 3-D convolution of the squeezed volume of `left` and `right` (plain burn-flex
+/// f32 tensors of one shape `[N, C, H, W]`, a `[out, 2C, 3, 3, 3]` weight);
+/// `Err((left, right))` otherwise.
+pub(super) fn concatenation_volume_conv3d(
+    left: Tensor<4>,
+    right: Tensor<4>,
+    weight: &Tensor<5>,
+    levels: usize,
+) -> Result<Tensor<5>, (Tensor<4>, Tensor<4>)> {
+    let (Some(l), Some(r), Some(w)) = (plain(&left), plain(&right), plain(weight)) else {
+        return Err((left, right));
+    };
+    let Some(features) = shape_of(&l, &r, levels) else {
+        return Err((left, right));
+    };
+    let ws = w.shape();
+    let kernel_fits =
+        ws.num_dims() == 5 && ws[1] == 2 * features.channels && (2..5).all(|axis| ws[axis] == 3);
+    if !kernel_fits {
+        return Err((left, right));
+    }
+    let s = VolumeConvShape {
+        batch: features.batch,
+        channels: features.channels,
+        height: features.height,
+        width: features.width,
+        levels,
+        out_channels: ws[0],
+    };
+    drop((left, right));
+    let (l, r, w) = (contiguous(&l), contiguous(&r), contiguous(&w));
+    let out = volume_conv(&s, slice(&l), slice(&r), slice(&w));
+    let shape = vec![s.batch, s.out_channels, levels, s.height, s.width];
+    Ok(Tensor::from_primitive::<Flex>(FlexTensor::from_data(
+        TensorData::new(out, shape),
+    )))
 }
