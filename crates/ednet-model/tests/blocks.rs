@@ -328,10 +328,48 @@ fn the_squeezed_volume_without_its_concatenation_volume_is_the_same() {
         };
         let got = squeezed();
         let dense = ednet_backend::kernels::with_burn_ops(squeezed);
-        let diff: f64 = got.iter().zip(&dense).map(|(a, b)| f64::from(a - b).powi(2)).sum();
+        let diff: f64 = got
+            .iter()
+            .zip(&dense)
+            .map(|(a, b)| f64::from(a - b).powi(2))
+            .sum();
         let norm: f64 = dense.iter().map(|b| f64::from(*b).powi(2)).sum();
         assert!(norm > 0.0, "a volume to compare");
         let relative = (diff / norm).sqrt();
         assert!(relative < 1e-5, "{levels} levels: relative L2 {relative:e}");
+    }
+}
+
+/// On autodiff burn-flex (training) the squeezed volume's gradients, to its inputs and to the
+/// first convolution's weight, are those of the dense convolution of the built volume.
+#[test]
+fn the_squeezed_volume_without_its_concatenation_volume_has_the_same_gradients() {
+    let device = Device::flex().autodiff();
+    let (n, c, h, w, levels) = (2, 4, 4, 9, 6);
+    let module = SqueezedConcatenation::new(2 * c, &device);
+    let mut rng = Lcg(13);
+    let (l, r) = (rng.vec(n * c * h * w), rng.vec(n * c * h * w));
+    let weights = rng.vec(n * levels * h * w);
+    let gradients = || {
+        let left = tensor4(l.clone(), [n, c, h, w], &device).require_grad();
+        let right = tensor4(r.clone(), [n, c, h, w], &device).require_grad();
+        let out = module.forward(left.clone(), right.clone(), levels);
+        let loss = (out * tensor4(weights.clone(), [n, levels, h, w], &device)).sum();
+        let grads = loss.backward();
+        let weight = module.block1.conv.weight.val();
+        vec![
+            values(left.grad(&grads).expect("left")),
+            values(right.grad(&grads).expect("right")),
+            values(weight.grad(&grads).expect("first convolution's weight")),
+        ]
+    };
+    let got = gradients();
+    let dense = ednet_backend::kernels::with_burn_ops(gradients);
+    for (what, (a, b)) in ["left", "right", "weight"].iter().zip(got.iter().zip(&dense)) {
+        let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+        let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+        assert!(norm > 0.0, "{what}: a gradient to compare");
+        let relative = (diff / norm).sqrt();
+        assert!(relative < 1e-5, "{what}: relative L2 {relative:e}");
     }
 }

@@ -1,11 +1,13 @@
 //! The burn-flex operations behind [`super::correlation_volume`] (the
 //! [`correlation`](super::correlation) kernels on plain tensors, recorded as one autodiff
 //! operation with its own backward on autodiff tensors) and
-//! [`super::concatenation_volume_conv3d`] (plain tensors only).
+//! [`super::concatenation_volume_conv3d`] (partial-map convolutions, then one
+//! [`combine`](super::volume_conv::combine) operation with its own backward).
 #![allow(clippy::result_large_err)]
 
 use burn::backend::Flex;
 use burn::backend::TensorMetadata;
+use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Tensor, TensorData};
 use burn_autodiff::NodeId;
 use burn_autodiff::checkpoint::base::Checkpointer;
@@ -15,8 +17,8 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use super::correlation::{CorrelationShape, correlation_backward, correlation_forward};
-use super::flex_operand::{Ad, Operand, operand, plain};
-use super::volume_conv::{VolumeConvShape, concatenation_volume_conv3d as volume_conv};
+use super::flex_operand::{Ad, Operand, operand};
+use super::volume_conv::{self, VolumeConvShape};
 
 /// The sizes of correlating `left` with `right` over `levels`; `None` unless both are 4-D of
 /// one shape.
@@ -110,8 +112,10 @@ impl Backward<Flex, 2> for CorrelationBackward {
     }
 }
 
-/// The first 3-D convolution of the squeezed volume of `left` and `right` (plain burn-flex
-/// f32 tensors of one shape `[N, C, H, W]`, a `[out, 2C, 3, 3, 3]` weight);
+/// The first 3-D convolution of the squeezed volume of `left` and `right` (burn-flex f32
+/// tensors of one kind and shape `[N, C, H, W]`, a `[out, 2C, 3, 3, 3]` weight of the same
+/// kind), as the two partial-map convolutions (Burn-op kernels, so that autodiff carries
+/// the weight's gradient back to it) and one [`combine`](volume_conv::combine) operation;
 /// `Err((left, right))` otherwise.
 pub(super) fn concatenation_volume_conv3d(
     left: Tensor<4>,
@@ -119,31 +123,87 @@ pub(super) fn concatenation_volume_conv3d(
     weight: &Tensor<5>,
     levels: usize,
 ) -> Result<Tensor<5>, (Tensor<4>, Tensor<4>)> {
-    let (Some(l), Some(r), Some(w)) = (plain(&left), plain(&right), plain(weight)) else {
-        return Err((left, right));
-    };
-    let Some(features) = shape_of(&l, &r, levels) else {
-        return Err((left, right));
-    };
-    let ws = w.shape();
-    let kernel_fits =
-        ws.num_dims() == 5 && ws[1] == 2 * features.channels && (2..5).all(|axis| ws[axis] == 3);
-    if !kernel_fits {
+    let kinds = [kind(&left), kind(&right), kind(weight)];
+    let same_kind = kinds[0].is_some() && kinds.iter().all(|k| *k == kinds[0]);
+    let [n, c, h, w] = left.dims();
+    let [o, wc, kd, kh, kw] = weight.dims();
+    let fits = right.dims() == [n, c, h, w] && wc == 2 * c && [kd, kh, kw] == [3, 3, 3];
+    if !same_kind || !fits {
         return Err((left, right));
     }
     let s = VolumeConvShape {
-        batch: features.batch,
-        channels: features.channels,
-        height: features.height,
-        width: features.width,
+        batch: n,
+        channels: c,
+        height: h,
+        width: w,
         levels,
-        out_channels: ws[0],
+        out_channels: o,
     };
-    drop((left, right));
-    let (l, r, w) = (contiguous(&l), contiguous(&r), contiguous(&w));
-    let out = volume_conv(&s, slice(&l), slice(&r), slice(&w));
-    let shape = vec![s.batch, s.out_channels, levels, s.height, s.width];
-    Ok(Tensor::from_primitive::<Flex>(FlexTensor::from_data(
-        TensorData::new(out, shape),
-    )))
+    // Burn's operations on the weight: `[9 * out, C, 3, 1]`, channels `(kd, kx, out)`
+    // ([`volume_conv::partial_kernel`]'s layout).
+    let kernel = |half: usize| {
+        weight
+            .clone()
+            .narrow(1, half * c, c)
+            .permute([2, 4, 0, 1, 3])
+            .reshape([9 * o, c, 3, 1])
+    };
+    let options = ConvOptions::new([1, 1], [1, 0], [1, 1], 1);
+    let p = super::conv2d(left, kernel(0), None, options.clone());
+    let q = super::conv2d(right, kernel(1), None, options);
+    Ok(combine(p, q, s))
+}
+
+/// Whether `t` is a tracked (`Some(true)`) or plain (`Some(false)`) burn-flex f32 tensor.
+fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
+    operand(t).map(|o| matches!(o, Operand::Tracked(_)))
+}
+
+/// [`volume_conv::combine`] of the partial maps `p` and `q` (burn-flex f32 tensors of one
+/// kind), recorded with its backward when tracked.
+fn combine(p: Tensor<4>, q: Tensor<4>, s: VolumeConvShape) -> Tensor<5> {
+    let output = |p: &FlexTensor, q: &FlexTensor| {
+        let (p, q) = (contiguous(p), contiguous(q));
+        let out = volume_conv::combine(&s, slice(&p), slice(&q));
+        let shape = vec![s.batch, s.out_channels, s.levels, s.height, s.width];
+        FlexTensor::from_data(TensorData::new(out, shape))
+    };
+    match (operand(&p), operand(&q)) {
+        (Some(Operand::Tracked(p)), Some(Operand::Tracked(q))) => {
+            let out = match CombineBackward
+                .prepare::<NoCheckpointing>([p.node(), q.node()])
+                .compute_bound()
+                .stateful()
+            {
+                OpsKind::Tracked(prep) => prep.finish(s, output(p.primitive(), q.primitive())),
+                OpsKind::UnTracked(prep) => prep.finish(output(p.primitive(), q.primitive())),
+            };
+            Tensor::from_primitive::<Ad>(out)
+        }
+        (Some(Operand::Plain(p)), Some(Operand::Plain(q))) => {
+            Tensor::from_primitive::<Flex>(output(&p, &q))
+        }
+        _ => unreachable!("the partial maps are burn-flex f32 tensors of their inputs' kind"),
+    }
+}
+
+/// The backward of [`combine`]: the partial maps' gradients from the output's.
+#[derive(Debug)]
+struct CombineBackward;
+
+impl Backward<Flex, 2> for CombineBackward {
+    type State = VolumeConvShape;
+
+    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = contiguous(&grads.consume::<Flex>(&ops.node));
+        let s = ops.state;
+        let (dp, dq) = volume_conv::combine_backward(&s, slice(&grad));
+        let maps = vec![s.batch, 9 * s.out_channels, s.height, s.width];
+        for (node, values) in ops.parents.into_iter().zip([dp, dq]) {
+            if let Some(node) = node {
+                let t = FlexTensor::from_data(TensorData::new(values, maps.clone()));
+                grads.register::<Flex>(node.id, t);
+            }
+        }
+    }
 }

@@ -144,8 +144,9 @@ pub fn correlation_volume(
 /// `conv3d(V, weight)` with a 3 x 3 x 3 kernel, padding 1, stride 1 and no bias, where `V` is
 /// the concatenation volume of `left` and `right` (`[N, C, H, W]` each) over `levels` levels:
 /// `[N, out, levels, H, W]`, computed without building `V` ([`volume_conv`]; 24x fewer
-/// multiply-adds at 24 levels). Plain burn-flex f32 tensors only: `Err((left, right))` for
-/// autodiff tensors (training builds the volume), other backends, dtypes and shapes.
+/// multiply-adds at 24 levels), with its gradients on autodiff tensors. burn-flex f32
+/// tensors (all plain or all autodiff) only: `Err((left, right))` on other backends, dtypes
+/// and shapes, where the caller convolves the built volume.
 #[allow(clippy::result_large_err)]
 pub fn concatenation_volume_conv3d(
     left: Tensor<4>,

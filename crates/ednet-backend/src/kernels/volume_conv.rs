@@ -54,7 +54,8 @@ impl VolumeConvShape {
 }
 
 /// `conv3d(V, weight)` (k3, padding 1, stride 1, no bias) of the concatenation volume `V` of
-/// `left` and `right` over `s.levels` levels: `[batch, out, levels, height, width]`.
+/// `left` and `right` over `s.levels` levels: `[batch, out, levels, height, width]` (the
+/// partial maps of [`partial_kernel`], then [`combine`]).
 pub fn concatenation_volume_conv3d(
     s: &VolumeConvShape,
     left: &[f32],
@@ -64,58 +65,28 @@ pub fn concatenation_volume_conv3d(
     assert_eq!(left.len(), s.features_len(), "left features size");
     assert_eq!(right.len(), s.features_len(), "right features size");
     assert_eq!(weight.len(), s.weight_len(), "weight size");
-    let (h, w, o) = (s.height, s.width, s.out_channels);
-    let mut out = vec![0.0f32; s.output_len()];
-    if out.is_empty() {
-        return out;
-    }
-    // `[batch, (kd, kx, out), height, width]` for each half.
-    let p = partial_maps(s, left, weight, 0);
-    let q = partial_maps(s, right, weight, 1);
-    let plane = h * w;
-    out.par_chunks_mut(plane)
-        .enumerate()
-        .for_each(|(index, out)| {
-            let (n, oc, d) = (
-                index / (o * s.levels),
-                (index / s.levels) % o,
-                index % s.levels,
-            );
-            for kd in 0..3 {
-                // d' = d + kd - 1 within the volume.
-                let Some(dp) = (d + kd).checked_sub(1).filter(|&dp| dp < s.levels) else {
-                    continue;
-                };
-                for kx in 0..3 {
-                    // x' = x + kx - 1 in [max(d', 0), w): x in [lo, hi).
-                    let lo = (dp + 1).saturating_sub(kx);
-                    let hi = (w + 1 - kx).min(w);
-                    if lo >= hi {
-                        continue;
-                    }
-                    let (first, len) = (lo + kx - 1, hi - lo);
-                    let map = ((n * 9 + kd * 3 + kx) * o + oc) * plane;
-                    for y in 0..h {
-                        let row = map + y * w;
-                        let pv = &p[row + first..][..len];
-                        let qv = &q[row + first - dp..][..len];
-                        let dst = &mut out[y * w + lo..][..len];
-                        for ((v, a), b) in dst.iter_mut().zip(pv).zip(qv) {
-                            *v += a + b;
-                        }
-                    }
-                }
-            }
-        });
-    out
+    let geometry = ConvGeometry {
+        batch: s.batch,
+        in_channels: s.channels,
+        out_channels: 9 * s.out_channels,
+        input: [1, s.height, s.width],
+        output: [1, s.height, s.width],
+        kernel: [1, 3, 1],
+        stride: [1, 1, 1],
+        padding: [0, 1, 0],
+        dilation: [1, 1, 1],
+    };
+    let p = conv_forward(&geometry, left, &partial_kernel(s, weight, 0));
+    let q = conv_forward(&geometry, right, &partial_kernel(s, weight, 1));
+    combine(s, &p, &q)
 }
 
-/// The nine maps `sum_ky W[o, half * C + c, kd, ky, kx] * x[c, y + ky - 1, .]` of one half
-/// (`half` 0: left, 1: right), as a 2-D convolution with a 3 x 1 kernel and `9 x out` output
-/// channels ordered `(kd, kx, out)`: `[batch, 9 * out, height, width]`, unshifted along `x`.
-fn partial_maps(s: &VolumeConvShape, x: &[f32], weight: &[f32], half: usize) -> Vec<f32> {
+/// The `[9 * out, channels, 3, 1]` kernel of one half's partial maps (`half` 0: left, 1:
+/// right), output channels ordered `(kd, kx, out)`: `kernel[(kd * 3 + kx) * out + o, c, ky] =
+/// weight[o, half * channels + c, kd, ky, kx]`. Convolved with that half's features (padding
+/// 1 along `y` only), it gives the maps `P[kd, kx]` (or `Q`), unshifted along `x`.
+pub fn partial_kernel(s: &VolumeConvShape, weight: &[f32], half: usize) -> Vec<f32> {
     let (c, o) = (s.channels, s.out_channels);
-    // kernel[(kd * 3 + kx) * o + oc, ci, ky] = weight[oc, half * c + ci, kd, ky, kx].
     let mut kernel = vec![0.0f32; 9 * o * c * 3];
     for kd in 0..3 {
         for kx in 0..3 {
@@ -130,19 +101,123 @@ fn partial_maps(s: &VolumeConvShape, x: &[f32], weight: &[f32], half: usize) -> 
             }
         }
     }
-    let geometry = ConvGeometry {
-        batch: s.batch,
-        in_channels: c,
-        out_channels: 9 * o,
-        input: [1, s.height, s.width],
-        output: [1, s.height, s.width],
-        kernel: [1, 3, 1],
-        stride: [1, 1, 1],
-        padding: [0, 1, 0],
-        dilation: [1, 1, 1],
-    };
-    conv_forward(&geometry, x, &kernel)
+    kernel
 }
+
+/// Where tap `(kd, kx)` reaches at output level `d`: the volume level `d' = d + kd - 1`
+/// (`None` outside the volume) and the output columns `[lo, lo + len)`, whose input
+/// columns `x' = x + kx - 1` start at `first` and satisfy `max(d', 0) <= x' < width`.
+struct Reach {
+    dp: usize,
+    lo: usize,
+    first: usize,
+    len: usize,
+}
+
+fn reach(s: &VolumeConvShape, d: usize, kd: usize, kx: usize) -> Option<Reach> {
+    let dp = (d + kd).checked_sub(1).filter(|&dp| dp < s.levels)?;
+    let lo = (dp + 1).saturating_sub(kx);
+    let hi = (s.width + 1 - kx).min(s.width);
+    (lo < hi).then(|| Reach {
+        dp,
+        lo,
+        first: lo + kx - 1,
+        len: hi - lo,
+    })
+}
+
+/// The output `[batch, out, levels, height, width]` from the partial maps `p` and `q`
+/// (`[batch, 9 * out, height, width]` each): `out[o, d, y, x] = sum over taps (kd, kx) in
+/// reach of P[kd, kx][o, y, x'] + Q[kd, kx][o, y, x' - d']`.
+pub fn combine(s: &VolumeConvShape, p: &[f32], q: &[f32]) -> Vec<f32> {
+    let maps_len = s.batch * 9 * s.out_channels * s.height * s.width;
+    assert_eq!(p.len(), maps_len, "left partial maps size");
+    assert_eq!(q.len(), maps_len, "right partial maps size");
+    let (h, w, o) = (s.height, s.width, s.out_channels);
+    let plane = h * w;
+    let mut out = vec![0.0f32; s.output_len()];
+    if out.is_empty() {
+        return out;
+    }
+    out.par_chunks_mut(plane)
+        .enumerate()
+        .for_each(|(index, out)| {
+            let (n, oc, d) = (
+                index / (o * s.levels),
+                (index / s.levels) % o,
+                index % s.levels,
+            );
+            for (kd, kx) in TAPS {
+                let Some(r) = reach(s, d, kd, kx) else {
+                    continue;
+                };
+                let map = ((n * 9 + kd * 3 + kx) * o + oc) * plane;
+                for y in 0..h {
+                    let row = map + y * w;
+                    let pv = &p[row + r.first..][..r.len];
+                    let qv = &q[row + r.first - r.dp..][..r.len];
+                    let dst = &mut out[y * w + r.lo..][..r.len];
+                    for ((v, a), b) in dst.iter_mut().zip(pv).zip(qv) {
+                        *v += a + b;
+                    }
+                }
+            }
+        });
+    out
+}
+
+/// The gradients `(d p, d q)` of [`combine`] for the output's gradient `grad`: each partial
+/// map's value gets the sum of the output gradients it was added to.
+pub fn combine_backward(s: &VolumeConvShape, grad: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    assert_eq!(grad.len(), s.output_len(), "output gradient size");
+    let (h, w, o, levels) = (s.height, s.width, s.out_channels, s.levels);
+    let plane = h * w;
+    let maps_len = s.batch * 9 * o * plane;
+    let mut dp = vec![0.0f32; maps_len];
+    let mut dq = vec![0.0f32; maps_len];
+    if maps_len == 0 {
+        return (dp, dq);
+    }
+    dp.par_chunks_mut(plane)
+        .zip(dq.par_chunks_mut(plane))
+        .enumerate()
+        .for_each(|(index, (dp, dq))| {
+            // Map `(n, tap, oc)` of `[batch, (kd, kx), out]`.
+            let (n, tap, oc) = (index / (9 * o), (index / o) % 9, index % o);
+            let (kd, kx) = (tap / 3, tap % 3);
+            for d in 0..levels {
+                let Some(r) = reach(s, d, kd, kx) else {
+                    continue;
+                };
+                let g_plane = ((n * o + oc) * levels + d) * plane;
+                for y in 0..h {
+                    let g = &grad[g_plane + y * w + r.lo..][..r.len];
+                    let p_row = &mut dp[y * w + r.first..][..r.len];
+                    for (acc, gv) in p_row.iter_mut().zip(g) {
+                        *acc += gv;
+                    }
+                    let q_row = &mut dq[y * w + r.first - r.dp..][..r.len];
+                    for (acc, gv) in q_row.iter_mut().zip(g) {
+                        *acc += gv;
+                    }
+                }
+            }
+        });
+    (dp, dq)
+}
+
+/// The nine `(kd, kx)` taps of a partial map.
+const TAPS: [(usize, usize); 9] = [
+    (0, 0),
+    (0, 1),
+    (0, 2),
+    (1, 0),
+    (1, 1),
+    (1, 2),
+    (2, 0),
+    (2, 1),
+    (2, 2),
+];
 
 #[cfg(test)]
 mod tests {
@@ -221,16 +296,55 @@ mod tests {
         assert_matches(&format!("{s:?}"), &got, &expected);
     }
 
+    /// `combine_backward` is the adjoint of `combine`: `<combine(p, q), g> = <p, dp> + <q, dq>`
+    /// for random maps and gradients, and each of its values is a sum of output gradients.
     #[test]
-    fn equals_the_dense_convolution_of_the_built_volume() {
-        let shape = |batch, channels, height, width, levels, out_channels| VolumeConvShape {
+    fn the_combine_backward_is_the_adjoint_of_combine() {
+        for s in [
+            shape(1, 2, 3, 7, 4, 2),
+            shape(2, 1, 2, 4, 6, 3),
+            shape(1, 1, 1, 1, 1, 1),
+        ] {
+            let maps = s.batch * 9 * s.out_channels * s.height * s.width;
+            let (p, q) = (values(maps, 4), values(maps, 5));
+            let g = values(s.output_len(), 6);
+            let out = combine(&s, &p, &q);
+            let (dp, dq) = combine_backward(&s, &g);
+            let dot = |a: &[f32], b: &[f32]| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| *x as f64 * *y as f64)
+                    .sum::<f64>()
+            };
+            let lhs = dot(&out, &g);
+            let rhs = dot(&p, &dp) + dot(&q, &dq);
+            assert!(
+                (lhs - rhs).abs() <= 1e-4 * (1.0 + lhs.abs()),
+                "{s:?}: {lhs} vs {rhs}"
+            );
+        }
+    }
+
+    fn shape(
+        batch: usize,
+        channels: usize,
+        height: usize,
+        width: usize,
+        levels: usize,
+        out_channels: usize,
+    ) -> VolumeConvShape {
+        VolumeConvShape {
             batch,
             channels,
             height,
             width,
             levels,
             out_channels,
-        };
+        }
+    }
+
+    #[test]
+    fn equals_the_dense_convolution_of_the_built_volume() {
         check(shape(1, 3, 4, 9, 5, 2));
         check(shape(2, 2, 3, 7, 4, 3));
         // As many levels as columns, and more: the last levels are zero but for the halo

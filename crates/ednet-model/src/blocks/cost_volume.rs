@@ -94,8 +94,8 @@ impl Conv3dBn {
         relu(self.bn.forward(y))
     }
 
-    /// [`Self::forward`] of the concatenation volume of `left` and `right`: on plain
-    /// burn-flex tensors without building the volume
+    /// [`Self::forward`] of the concatenation volume of `left` and `right`: on burn-flex
+    /// without building the volume
     /// ([`ednet_backend::kernels::concatenation_volume_conv3d`]), which gives the same
     /// output to f32 rounding.
     fn forward_concatenation(&self, left: Tensor<4>, right: Tensor<4>, levels: usize) -> Tensor<5> {
