@@ -32,6 +32,15 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
 }
 
+/// `|a - b| / |b|` (L2 norms); `b` must not be all zeros.
+fn relative_l2(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
+    let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
+    assert!(norm > 0.0, "a reference to compare with");
+    (diff / norm).sqrt()
+}
+
 fn assert_close(a: &[f32], b: &[f32], tol: f32) {
     assert_eq!(a.len(), b.len());
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
@@ -326,16 +335,10 @@ fn the_squeezed_volume_without_its_concatenation_volume_is_the_same() {
                 levels,
             ))
         };
-        let got = squeezed();
-        let dense = ednet_backend::kernels::with_burn_ops(squeezed);
-        let diff: f64 = got
-            .iter()
-            .zip(&dense)
-            .map(|(a, b)| f64::from(a - b).powi(2))
-            .sum();
-        let norm: f64 = dense.iter().map(|b| f64::from(*b).powi(2)).sum();
-        assert!(norm > 0.0, "a volume to compare");
-        let relative = (diff / norm).sqrt();
+        let relative = relative_l2(
+            &squeezed(),
+            &ednet_backend::kernels::with_burn_ops(squeezed),
+        );
         assert!(relative < 1e-5, "{levels} levels: relative L2 {relative:e}");
     }
 }
@@ -365,11 +368,11 @@ fn the_squeezed_volume_without_its_concatenation_volume_has_the_same_gradients()
     };
     let got = gradients();
     let dense = ednet_backend::kernels::with_burn_ops(gradients);
-    for (what, (a, b)) in ["left", "right", "weight"].iter().zip(got.iter().zip(&dense)) {
-        let diff: f64 = a.iter().zip(b).map(|(x, y)| f64::from(x - y).powi(2)).sum();
-        let norm: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
-        assert!(norm > 0.0, "{what}: a gradient to compare");
-        let relative = (diff / norm).sqrt();
+    for (what, (a, b)) in ["left", "right", "weight"]
+        .iter()
+        .zip(got.iter().zip(&dense))
+    {
+        let relative = relative_l2(a, b);
         assert!(relative < 1e-5, "{what}: relative L2 {relative:e}");
     }
 }
