@@ -17,7 +17,7 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use super::correlation::{CorrelationShape, correlation_backward, correlation_forward};
-use super::flex_operand::{Ad, Operand, operand};
+use super::flex_operand::{Ad, Operand, kind, operand};
 use super::volume_conv::{self, VolumeConvShape};
 
 /// The sizes of correlating `left` with `right` over `levels`; `None` unless both are 4-D of
@@ -139,8 +139,8 @@ pub(super) fn concatenation_volume_conv3d(
         levels,
         out_channels: o,
     };
-    // Burn's operations on the weight: `[9 * out, C, 3, 1]`, channels `(kd, kx, out)`
-    // ([`volume_conv::partial_kernel`]'s layout).
+    // Burn's operations on the weight: `[9 * out, C, 3, 1]`, channels `(kd, kx, out)`:
+    // `kernel[(kd * 3 + kx) * out + o, c, ky] = weight[o, half * C + c, kd, ky, kx]`.
     let kernel = |half: usize| {
         weight
             .clone()
@@ -152,11 +152,6 @@ pub(super) fn concatenation_volume_conv3d(
     let p = super::conv2d(left, kernel(0), None, options.clone());
     let q = super::conv2d(right, kernel(1), None, options);
     Ok(combine(p, q, s))
-}
-
-/// Whether `t` is a tracked (`Some(true)`) or plain (`Some(false)`) burn-flex f32 tensor.
-fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
-    operand(t).map(|o| matches!(o, Operand::Tracked(_)))
 }
 
 /// [`volume_conv::combine`] of the partial maps `p` and `q` (burn-flex f32 tensors of one

@@ -36,6 +36,12 @@ pub(super) fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
     }
 }
 
+/// Whether `t` is a tracked (`Some(true)`) or plain (`Some(false)`) burn-flex f32 tensor,
+/// without keeping a second reference to it; `None` when it is not an [`Operand`].
+pub(super) fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
+    operand(t).map(|o| matches!(o, Operand::Tracked(_)))
+}
+
 /// `t`'s burn-flex primitive when it is a plain burn-flex f32 tensor.
 pub(super) fn plain<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
     match operand(t)? {

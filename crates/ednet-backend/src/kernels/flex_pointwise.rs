@@ -17,7 +17,7 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
-use super::flex_operand::{Ad, Operand, operand, plain, tracked};
+use super::flex_operand::{Ad, Operand, kind, operand, plain, tracked};
 use super::pointwise::{
     Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
     normalising_affine, rectify, rectify_backward, scale_shift, scale_shift_in_place,
@@ -96,11 +96,6 @@ impl Backward<Flex, 1> for RectifierBackward {
             grads.register::<Flex>(node.id, tensor(dx, y.shape()));
         }
     }
-}
-
-/// Which kind of burn-flex f32 tensor `t` is, without keeping a second reference to it.
-fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
-    operand(t).map(|o| matches!(o, Operand::Tracked(_)))
 }
 
 /// `y + bias` (bias per channel, axis 1), added in place when `y`'s buffer is not shared;

@@ -14,9 +14,6 @@
 
 use rayon::prelude::*;
 
-use super::conv_forward::conv_forward;
-use super::weight_grad::ConvGeometry;
-
 /// The sizes of the convolution: both views' features `[batch, channels, height, width]`,
 /// the volume's `levels`, and the output channels of the `[out, 2 * channels, 3, 3, 3]`
 /// kernel.
@@ -51,57 +48,6 @@ impl VolumeConvShape {
     pub fn output_len(&self) -> usize {
         self.batch * self.out_channels * self.levels * self.height * self.width
     }
-}
-
-/// `conv3d(V, weight)` (k3, padding 1, stride 1, no bias) of the concatenation volume `V` of
-/// `left` and `right` over `s.levels` levels: `[batch, out, levels, height, width]` (the
-/// partial maps of [`partial_kernel`], then [`combine`]).
-pub fn concatenation_volume_conv3d(
-    s: &VolumeConvShape,
-    left: &[f32],
-    right: &[f32],
-    weight: &[f32],
-) -> Vec<f32> {
-    assert_eq!(left.len(), s.features_len(), "left features size");
-    assert_eq!(right.len(), s.features_len(), "right features size");
-    assert_eq!(weight.len(), s.weight_len(), "weight size");
-    let geometry = ConvGeometry {
-        batch: s.batch,
-        in_channels: s.channels,
-        out_channels: 9 * s.out_channels,
-        input: [1, s.height, s.width],
-        output: [1, s.height, s.width],
-        kernel: [1, 3, 1],
-        stride: [1, 1, 1],
-        padding: [0, 1, 0],
-        dilation: [1, 1, 1],
-    };
-    let p = conv_forward(&geometry, left, &partial_kernel(s, weight, 0));
-    let q = conv_forward(&geometry, right, &partial_kernel(s, weight, 1));
-    combine(s, &p, &q)
-}
-
-/// The `[9 * out, channels, 3, 1]` kernel of one half's partial maps (`half` 0: left, 1:
-/// right), output channels ordered `(kd, kx, out)`: `kernel[(kd * 3 + kx) * out + o, c, ky] =
-/// weight[o, half * channels + c, kd, ky, kx]`. Convolved with that half's features (padding
-/// 1 along `y` only), it gives the maps `P[kd, kx]` (or `Q`), unshifted along `x`.
-pub fn partial_kernel(s: &VolumeConvShape, weight: &[f32], half: usize) -> Vec<f32> {
-    let (c, o) = (s.channels, s.out_channels);
-    let mut kernel = vec![0.0f32; 9 * o * c * 3];
-    for kd in 0..3 {
-        for kx in 0..3 {
-            for oc in 0..o {
-                for ci in 0..c {
-                    for ky in 0..3 {
-                        let src = (((oc * 2 * c + half * c + ci) * 3 + kd) * 3 + ky) * 3 + kx;
-                        let dst = (((kd * 3 + kx) * o + oc) * c + ci) * 3 + ky;
-                        kernel[dst] = weight[src];
-                    }
-                }
-            }
-        }
-    }
-    kernel
 }
 
 /// Where tap `(kd, kx)` reaches at output level `d`: the volume level `d' = d + kd - 1`
@@ -222,7 +168,61 @@ const TAPS: [(usize, usize); 9] = [
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kernels::conv_forward::conv_forward;
     use crate::kernels::test_support::{assert_matches, values};
+    use crate::kernels::weight_grad::ConvGeometry;
+
+    /// The whole convolution on slices, as the burn-flex operation composes it: the partial maps
+    /// (with [`partial_kernel`]'s kernel), then [`combine`].
+    fn concatenation_volume_conv3d(
+        s: &VolumeConvShape,
+        left: &[f32],
+        right: &[f32],
+        weight: &[f32],
+    ) -> Vec<f32> {
+        assert_eq!(left.len(), s.features_len(), "left features size");
+        assert_eq!(right.len(), s.features_len(), "right features size");
+        assert_eq!(weight.len(), s.weight_len(), "weight size");
+        let geometry = ConvGeometry {
+            batch: s.batch,
+            in_channels: s.channels,
+            out_channels: 9 * s.out_channels,
+            input: [1, s.height, s.width],
+            output: [1, s.height, s.width],
+            kernel: [1, 3, 1],
+            stride: [1, 1, 1],
+            padding: [0, 1, 0],
+            dilation: [1, 1, 1],
+        };
+        let p = conv_forward(&geometry, left, &partial_kernel(s, weight, 0));
+        let q = conv_forward(&geometry, right, &partial_kernel(s, weight, 1));
+        combine(s, &p, &q)
+    }
+
+    /// The `[9 * out, channels, 3, 1]` kernel of one half's partial maps (the burn-flex
+    /// operation builds it with Burn's operations on the weight, so that autodiff carries its
+    /// gradient) (`half` 0: left, 1:
+    /// right), output channels ordered `(kd, kx, out)`: `kernel[(kd * 3 + kx) * out + o, c, ky] =
+    /// weight[o, half * channels + c, kd, ky, kx]`. Convolved with that half's features (padding
+    /// 1 along `y` only), it gives the maps `P[kd, kx]` (or `Q`), unshifted along `x`.
+    fn partial_kernel(s: &VolumeConvShape, weight: &[f32], half: usize) -> Vec<f32> {
+        let (c, o) = (s.channels, s.out_channels);
+        let mut kernel = vec![0.0f32; 9 * o * c * 3];
+        for kd in 0..3 {
+            for kx in 0..3 {
+                for oc in 0..o {
+                    for ci in 0..c {
+                        for ky in 0..3 {
+                            let src = (((oc * 2 * c + half * c + ci) * 3 + kd) * 3 + ky) * 3 + kx;
+                            let dst = (((kd * 3 + kx) * o + oc) * c + ci) * 3 + ky;
+                            kernel[dst] = weight[src];
+                        }
+                    }
+                }
+            }
+        }
+        kernel
+    }
 
     /// The concatenation volume, built explicitly: `[batch, 2C, levels, height, width]`.
     fn volume(s: &VolumeConvShape, l: &[f32], r: &[f32]) -> Vec<f32> {
