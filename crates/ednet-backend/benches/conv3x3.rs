@@ -2,9 +2,10 @@
 //! forward and weight gradient, alternating run by run. Prints a Markdown table of medians and
 //! of the median ratio (Winograd / im2col) with its range over rounds.
 //!
-//! `cargo bench --workspace --bench conv3x3 [-- ROUNDS [HEIGHT WIDTH]]` (defaults: 5 rounds,
-//! the inference size 384 x 1280; `--workspace` builds with the workspace's features, so it
-//! reuses the release build).
+//! `cargo bench --workspace --bench conv3x3 [-- ROUNDS [HEIGHT WIDTH] [NAME...]]` (defaults: 5
+//! rounds, the inference size 384 x 1280, every layer; a NAME keeps the layers whose name
+//! contains it; `--workspace` builds with the workspace's features, so it reuses the release
+//! build).
 
 use std::time::Instant;
 
@@ -70,10 +71,10 @@ fn compare(rounds: usize, a: impl Fn() -> Vec<f32>, b: impl Fn() -> Vec<f32>) ->
 }
 
 fn main() {
-    let args: Vec<usize> = std::env::args()
+    let (numbers, names): (Vec<String>, Vec<String>) = std::env::args()
         .skip(1)
-        .filter_map(|a| a.parse().ok())
-        .collect();
+        .partition(|a| a.parse::<usize>().is_ok());
+    let args: Vec<usize> = numbers.iter().filter_map(|a| a.parse().ok()).collect();
     let rounds = args.first().copied().unwrap_or(5);
     let (height, width) = match args[..] {
         [_, h, w, ..] => (h, w),
@@ -88,6 +89,9 @@ fn main() {
     );
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, ci, co, scale) in LAYERS {
+        if !names.is_empty() && !names.iter().any(|n| name.contains(n.as_str())) {
+            continue;
+        }
         let (h, w) = (height >> scale, width >> scale);
         let g = ConvGeometry {
             batch: 1,
@@ -105,12 +109,12 @@ fn main() {
         let dy = values(co * h * w, 3);
         let forward = compare(
             rounds,
-            || conv_forward::conv_forward(&g, &x, &wt),
+            || conv_forward::im2col_forward(&g, &x, &wt),
             || winograd::conv3x3(&g, &x, &wt),
         );
         let backward = compare(
             rounds,
-            || weight_grad::conv_weight_grad(&g, &x, &dy),
+            || weight_grad::im2col_weight_grad(&g, &x, &dy),
             || winograd::conv3x3_weight_grad(&g, &x, &dy),
         );
         let used = if winograd::measured_faster(&g) {

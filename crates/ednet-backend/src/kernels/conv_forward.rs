@@ -12,9 +12,17 @@ use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
-/// (The Winograd forward, [`super::winograd::conv3x3`], measured faster on some layers but
-/// not end to end, and raised peak memory: it is not used here.)
+/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
+/// ([`super::winograd::measured_faster`]) run as [`super::winograd::conv3x3`].
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
+    if super::winograd::measured_faster(geometry) {
+        return super::winograd::conv3x3(geometry, x, w);
+    }
+    im2col_forward(geometry, x, w)
+}
+
+/// [`conv_forward`] as im2col + GEMM, whatever the geometry.
+pub fn im2col_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     forward_tiled(geometry, x, w, TILE_FLOATS)
 }
 

@@ -387,6 +387,32 @@ mod tests {
     }
 
     #[test]
+    fn winograd_layers_match_burn_forward_and_gradients() {
+        use super::test_support::geometry_2d;
+        device().seed(4);
+        let (ci, co, size) = (96, 48, (32, 40));
+        // The forward, the input gradient (the flipped convolution, Co -> Ci) and the weight
+        // gradient of this layer all run as Winograd.
+        let forward = geometry_2d(2, ci, co, size, 3, 1, 1, 1);
+        let input_grad = geometry_2d(2, co, ci, size, 3, 1, 1, 1);
+        assert!(winograd::measured_faster(&forward));
+        assert!(winograd::measured_faster(&input_grad));
+        assert!(winograd::weight_grad_measured_faster(&forward));
+        let conv = Conv2dConfig::new([ci, co], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&device());
+        let x = input([2, ci, size.0, size.1]);
+        let bias = conv.bias.clone().unwrap();
+        compare(
+            x,
+            &conv.weight,
+            &bias,
+            |x| ours_2d(&conv, x),
+            |x| conv.forward(x),
+        );
+    }
+
+    #[test]
     fn conv3d_matches_burn_forward_and_gradients() {
         device().seed(2);
         let conv = Conv3dConfig::new([4, 3], [3, 3, 3])

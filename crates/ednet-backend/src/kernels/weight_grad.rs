@@ -133,9 +133,18 @@ pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
-/// (The Winograd weight gradient, [`super::winograd::conv3x3_weight_grad`], measured slower
-/// for most of EDNet's layers: it is not used here.)
+/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
+/// ([`super::winograd::weight_grad_measured_faster`]) run as
+/// [`super::winograd::conv3x3_weight_grad`].
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    if super::winograd::weight_grad_measured_faster(geometry) {
+        return super::winograd::conv3x3_weight_grad(geometry, x, dy);
+    }
+    im2col_weight_grad(geometry, x, dy)
+}
+
+/// [`conv_weight_grad`] as im2col + GEMM, whatever the geometry.
+pub fn im2col_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     weight_grad_tiled(geometry, x, dy, TILE_FLOATS)
 }
 

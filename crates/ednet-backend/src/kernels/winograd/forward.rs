@@ -4,8 +4,9 @@ use rayon::prelude::*;
 
 use super::super::uninit::written_by;
 use super::super::weight_grad::ConvGeometry;
+use super::chunks::{CHUNK, multiversioned, output_chunk, store};
 use super::{
-    Block, SharedPtr, TAPS, Tiling, blocks, for_tile_ranges, grow, kernel_tile, output_tile,
+    Block, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_tile,
     tiles_per_block, transform_patches,
 };
 
@@ -38,17 +39,18 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
             out: SharedPtr(y.as_mut_ptr().cast()),
         };
         if blocks.len() >= 2 * workers {
-            // Many blocks: each worker runs whole blocks.
-            blocks.par_iter().for_each(|block| {
-                with_workspace(|ws| conv.block(*block, ws, false));
-            });
+            // Many blocks: each worker runs whole blocks, in a workspace of its own.
+            blocks
+                .par_iter()
+                .for_each_init(Workspace::default, |ws, block| {
+                    conv.block(*block, ws, false)
+                });
         } else {
             // Few blocks: each block's transforms and products run on all workers.
-            with_workspace(|ws| {
-                for block in &blocks {
-                    conv.block(*block, ws, true);
-                }
-            });
+            let mut ws = Workspace::default();
+            for block in &blocks {
+                conv.block(*block, &mut ws, true);
+            }
         }
     };
     // SAFETY: the blocks cover every tile of every batch item, and each tile writes every
@@ -56,46 +58,30 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
     unsafe { written_by(len, write) }
 }
 
-thread_local! {
-    /// Each thread's transformed patches and products, kept between calls.
-    static WORKSPACE: std::cell::RefCell<Workspace> = const {
-        std::cell::RefCell::new(Workspace { patches: Vec::new(), products: Vec::new() })
-    };
-}
-
-/// A block's transformed input patches (`[ξ][tile][ci]`) and products (`[ξ][tile][co]`).
+/// A block's transformed input patches (`[ξ][ci][tile]`) and products (`[ξ][co][tile]`),
+/// reused from block to block of one convolution. (Not kept between convolutions: a buffer
+/// kept per thread would add to the peak memory of every later layer.)
+#[derive(Default)]
 struct Workspace {
     patches: Vec<f32>,
     products: Vec<f32>,
 }
 
-/// Runs `f` with this thread's workspace (a fresh one if it is already in use, as when a
-/// thread waiting inside a parallel section picks up another layer's work).
-fn with_workspace<R>(f: impl FnOnce(&mut Workspace) -> R) -> R {
-    WORKSPACE.with(|cell| match cell.try_borrow_mut() {
-        Ok(mut ws) => f(&mut ws),
-        Err(_) => f(&mut Workspace {
-            patches: Vec::new(),
-            products: Vec::new(),
-        }),
-    })
-}
-
-/// The transformed kernels `U[ξ] = (G g Gᵀ)[ξ]` as 16 column-major `Co x Ci` matrices:
-/// `u[(ξ * Ci + ci) * Co + co]`.
+/// The transformed kernels `U[ξ] = (G g Gᵀ)[ξ]` as 16 row-major `Co x Ci` matrices:
+/// `u[(ξ * Co + co) * Ci + ci]`.
 fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
     let (ci_len, co_len) = (g.in_channels, g.out_channels);
     let mut u = vec![0.0f32; TAPS * ci_len * co_len];
-    // One task per input channel: its column of every U[ξ].
+    // One task per output channel: its row of every U[ξ].
     let out = SharedPtr(u.as_mut_ptr());
-    (0..ci_len).into_par_iter().for_each(|ci| {
-        for co in 0..co_len {
+    (0..co_len).into_par_iter().for_each(|co| {
+        for ci in 0..ci_len {
             let k = &w[(co * ci_len + ci) * 9..][..9];
             let tile = kernel_tile(k.try_into().expect("nine taps"));
             for (xi, value) in tile.into_iter().enumerate() {
-                // SAFETY: `(ξ * Ci + ci) * Co + co` is inside `u`, and only task `ci` writes
-                // column `ci`.
-                unsafe { *out.get().add((xi * ci_len + ci) * co_len + co) = value };
+                // SAFETY: `(ξ * Co + co) * Ci + ci` is inside `u`, and only task `co` writes
+                // row `co`.
+                unsafe { *out.get().add((xi * co_len + co) * ci_len + ci) = value };
             }
         }
     });
@@ -126,8 +112,8 @@ impl Forward<'_> {
         let transform_in =
             |j0, j1| unsafe { transform_patches(g, self.tiling, self.x, block, (j0, j1), patches) };
         // SAFETY: each call covers its own tiles, hence its own output positions.
-        let transform_out = |j0, j1| unsafe { self.outputs(block, (j0, j1), products) };
-        // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, M stored `[tile][co]`.
+        let transform_out = |j0, j1| unsafe { outputs(self, block, (j0, j1), products) };
+        // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, all row-major.
         let multiply = |xi: usize, parallelism: gemm::Parallelism| {
             // SAFETY: ξ's product reads U[ξ] and V[ξ] and writes only M[ξ], all in bounds.
             unsafe {
@@ -135,16 +121,16 @@ impl Forward<'_> {
                     co_len,
                     nb,
                     ci_len,
-                    products.get().add(xi * nb * co_len),
-                    co_len as isize,
+                    products.get().add(xi * co_len * nb),
                     1,
+                    nb as isize,
                     false,
-                    self.u.as_ptr().add(xi * ci_len * co_len),
-                    co_len as isize,
+                    self.u.as_ptr().add(xi * co_len * ci_len),
                     1,
-                    patches.get().add(xi * nb * ci_len),
                     ci_len as isize,
+                    patches.get().add(xi * ci_len * nb),
                     1,
+                    nb as isize,
                     0.0,
                     1.0,
                     false,
@@ -168,35 +154,62 @@ impl Forward<'_> {
             transform_out(0, nb);
         }
     }
+}
 
+multiversioned! {
     /// Transforms the products of the block's tiles `j0..j1` into their output positions
     /// (an overhanging tile's positions past the output are dropped).
     ///
     /// # Safety
     /// `products` must hold the block's products, and no other thread may write these tiles.
-    unsafe fn outputs(&self, block: Block, (j0, j1): (usize, usize), products: SharedPtr) {
-        let g = self.g;
-        let co_len = g.out_channels;
-        let nb = block.len;
-        let [_, oh, ow] = g.output;
-        let plane = oh * ow;
-        let item = block.n * co_len * plane;
-        for j in j0..j1 {
-            let (y0, x0) = self.tiling.origin(block.start + j);
-            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2));
-            for co in 0..co_len {
-                let m: [f32; TAPS] = std::array::from_fn(|xi| {
-                    // SAFETY: inside the block's products.
-                    unsafe { *products.get().add((xi * nb + j) * co_len + co) }
-                });
-                let y = output_tile(&m);
-                let at = item + co * plane + y0 * ow + x0;
-                for r in 0..rows {
-                    for c in 0..cols {
-                        // SAFETY: an output position of this tile, inside the output.
-                        unsafe { *self.out.get().add(at + r * ow + c) = y[r * 2 + c] };
+    unsafe fn outputs(
+        conv: &Forward<'_>,
+        block: Block,
+        range: (usize, usize),
+        products: SharedPtr,
+    ) => outputs_inline
+}
+
+/// The body of [`outputs`].
+///
+/// # Safety
+/// As [`outputs`].
+#[inline(always)]
+unsafe fn outputs_inline(
+    conv: &Forward<'_>,
+    block: Block,
+    range: (usize, usize),
+    products: SharedPtr,
+) {
+    let g = conv.g;
+    let co_len = g.out_channels;
+    let nb = block.len;
+    let [_, oh, ow] = g.output;
+    let plane = oh * ow;
+    let item = block.n * co_len * plane;
+    let mut short = [[0.0f32; CHUNK]; TAPS];
+    for chunk in chunks(conv.tiling, block, range) {
+        let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
+        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
+        for co in 0..co_len {
+            // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
+            // them; a short chunk's values are copied into a whole one.
+            let y = unsafe {
+                let at = |xi: usize| products.get().add((xi * co_len + co) * nb + chunk.j);
+                if chunk.len == CHUNK {
+                    output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
+                } else {
+                    for (xi, values) in short.iter_mut().enumerate() {
+                        std::ptr::copy_nonoverlapping(at(xi), values.as_mut_ptr(), chunk.len);
                     }
+                    output_chunk(std::array::from_fn(|xi| &short[xi]))
                 }
+            };
+            let at = item + co * plane + y0 * ow + x0;
+            for (r, values) in y.iter().enumerate().take(rows) {
+                // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
+                // the output.
+                unsafe { store(values, conv.out.get().add(at + r * ow), cols) };
             }
         }
     }
@@ -245,7 +258,7 @@ mod tests {
         let fast = conv3x3_blocked(&g, &x, &w, per_block);
         let slow = naive(&g, &x, &w);
         assert_close("forward", &g, &fast, &slow);
-        let im2col = super::super::super::conv_forward::conv_forward(&g, &x, &w);
+        let im2col = super::super::super::conv_forward::im2col_forward(&g, &x, &w);
         assert_as_accurate(&g, &fast, &im2col, &slow);
     }
 

@@ -1,7 +1,9 @@
 //! 3 x 3 convolutions at stride 1 by Winograd's minimal filtering F(2 x 2, 3 x 3): 16
 //! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
 //! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]). Tested and
-//! benchmarked, not used by the network yet (see [`measured_faster`]).
+//! used by [`super::conv_forward::conv_forward`] and [`super::weight_grad::conv_weight_grad`]
+//! on the layers where it measured faster ([`measured_faster`],
+//! [`weight_grad_measured_faster`]).
 //!
 //! With `d` a 4 x 4 input patch and `g` a 3 x 3 kernel, the 2 x 2 output of correlating them is
 //! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`, where (Lavin and Gray's matrices)
@@ -22,6 +24,7 @@
 //! The output's 2 x 2 tiles (the last row and column of tiles overhang an odd output) are cut
 //! into blocks of consecutive tiles whose transformed patches fit in a core's cache.
 
+mod chunks;
 mod forward;
 mod weight_grad;
 
@@ -29,31 +32,35 @@ pub use forward::conv3x3;
 pub use weight_grad::conv3x3_weight_grad;
 
 use super::weight_grad::ConvGeometry;
+use chunks::{CHUNK, SPAN, multiversioned, patch_chunk, store};
 
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
 
-/// Fewest input and output channels for which the forward pass measured faster than im2col
-/// (`cargo bench --bench conv3x3`: with fewer, the transforms cost more than the saved
-/// multiplications).
-const MIN_CHANNELS: usize = 128;
+/// Fewest input and output channels for which Winograd may be faster (`cargo bench --bench
+/// conv3x3`: with 16, the transforms cost more than the saved multiplications).
+const MIN_CHANNELS: usize = 32;
 
-/// Fewest output positions per batch item for which the forward pass measured faster
-/// (transforming the kernels costs more below; per item, so that a batch computes each item
-/// exactly as a batch of one does).
+/// Least `Ci·Co / (Ci + Co)` for which the forward pass measured faster: the saved
+/// multiplications grow with `Ci·Co` per tile, the transforms with `Ci + Co`.
+const MIN_CHANNEL_BALANCE: usize = 20;
+
+/// Fewest input channels for which the weight gradient measured faster.
+const MIN_GRAD_IN_CHANNELS: usize = 96;
+
+/// Fewest output positions per batch item for which Winograd measured faster (transforming
+/// the kernels costs more below; per item, so that a batch computes each item exactly as a
+/// batch of one does).
 const MIN_POSITIONS: usize = 1024;
 
-/// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (256 KB: it
-/// stays in a core's L2 cache while its product runs).
-const PRODUCT_FLOATS: usize = 1 << 16;
+/// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (32 KB: a
+/// block's transformed inputs and products stay in a core's L2 cache between the transforms
+/// and the products; measured faster than 4x and 8x that).
+const PRODUCT_FLOATS: usize = 1 << 13;
 
-/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
-/// (`cargo bench --workspace --bench conv3x3`): 2-D, a 3 x 3 kernel, stride and dilation 1,
-/// enough channels and positions. Nothing dispatches on it: end to end (EDNet-F inference and
-/// training) the gain was within noise and peak memory rose, so
-/// [`super::conv_forward::conv_forward`] always runs im2col; the weight gradient
-/// ([`conv3x3_weight_grad`]) measured slower on most layers.
-pub fn measured_faster(g: &ConvGeometry) -> bool {
+/// A 2-D 3 x 3 convolution at stride and dilation 1, with enough channels and positions for
+/// Winograd to pay.
+fn eligible(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
         && g.kernel == [1, 3, 3]
@@ -62,13 +69,29 @@ pub fn measured_faster(g: &ConvGeometry) -> bool {
         && g.padding[0] == 0
         && g.in_channels >= MIN_CHANNELS
         && g.out_channels >= MIN_CHANNELS
+        && g.in_channels * g.out_channels >= MIN_CHANNEL_BALANCE * (g.in_channels + g.out_channels)
         && g.output_len() >= MIN_POSITIONS
+}
+
+/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
+/// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
+/// stride and dilation 1, enough channels and positions.
+/// [`super::conv_forward::conv_forward`] dispatches on it.
+pub fn measured_faster(g: &ConvGeometry) -> bool {
+    eligible(g)
+}
+
+/// Whether this convolution's weight gradient measured faster as F(2 x 2, 3 x 3) than as
+/// im2col: as [`measured_faster`], with at least [`MIN_GRAD_IN_CHANNELS`] input channels.
+/// [`super::weight_grad::conv_weight_grad`] dispatches on it.
+pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
+    eligible(g) && g.in_channels >= MIN_GRAD_IN_CHANNELS
 }
 
 /// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
 /// bounds that keep the matrix products wide enough.
 fn tiles_per_block(in_channels: usize) -> usize {
-    (PRODUCT_FLOATS / in_channels).clamp(32, 1024)
+    (PRODUCT_FLOATS / in_channels).clamp(64, 1024)
 }
 
 /// The tiling of one convolution's output into 2 x 2 tiles.
@@ -87,11 +110,6 @@ impl Tiling {
             across,
             per_item: g.output[1].div_ceil(2) * across,
         }
-    }
-
-    /// Output row and column of tile `t`'s top-left position.
-    fn origin(&self, t: usize) -> (usize, usize) {
-        (2 * (t / self.across), 2 * (t % self.across))
     }
 }
 
@@ -134,7 +152,7 @@ impl SharedPtr {
 }
 
 /// Tiles per parallel task when one block's transforms are split across workers.
-const TILES_PER_TASK: usize = 8;
+const TILES_PER_TASK: usize = 2 * CHUNK;
 
 /// Runs `f(j0, j1)` on the tile ranges of a block of `len` tiles, on all workers.
 fn for_tile_ranges(len: usize, f: impl Fn(usize, usize) + Sync) {
@@ -192,79 +210,62 @@ fn kernel_grad_tile(du: &[f32; TAPS]) -> [f32; 9] {
     k
 }
 
-/// `Bᵀ d B` of one 4 x 4 input patch, row-major.
-#[inline(always)]
-fn patch_tile(d: &[[f32; 4]; 4]) -> [f32; TAPS] {
-    // W = d B (per row), then Bᵀ W (per column).
-    let mut w = [[0.0f32; 4]; 4];
-    for (r, row) in d.iter().enumerate() {
-        w[r] = [
-            row[0] - row[2],
-            row[1] + row[2],
-            row[2] - row[1],
-            row[1] - row[3],
-        ];
-    }
-    let mut v = [0.0f32; TAPS];
-    for c in 0..4 {
-        v[c] = w[0][c] - w[2][c];
-        v[4 + c] = w[1][c] + w[2][c];
-        v[8 + c] = w[2][c] - w[1][c];
-        v[12 + c] = w[1][c] - w[3][c];
-    }
-    v
+/// A run of at most [`CHUNK`] consecutive tiles of one tile row, inside one block.
+#[derive(Debug, Clone, Copy)]
+struct Chunk {
+    /// The first tile's index within its block.
+    j: usize,
+    /// Its tile row and column.
+    ty: usize,
+    tx: usize,
+    /// Tiles in the chunk.
+    len: usize,
 }
 
-/// `Aᵀ m A` of one 4 x 4 product tile: the 2 x 2 output, row-major.
-#[inline(always)]
-fn output_tile(m: &[f32; TAPS]) -> [f32; 4] {
-    // T = Aᵀ m (2 x 4), then T A (2 x 2).
-    let mut t = [[0.0f32; 4]; 2];
-    for c in 0..4 {
-        t[0][c] = m[c] + m[4 + c] + m[8 + c];
-        t[1][c] = m[4 + c] - m[8 + c] - m[12 + c];
-    }
-    [
-        t[0][0] + t[0][1] + t[0][2],
-        t[0][1] - t[0][2] - t[0][3],
-        t[1][0] + t[1][1] + t[1][2],
-        t[1][1] - t[1][2] - t[1][3],
-    ]
+/// The chunks of tiles `j0..j1` of `block`, in order: each ends at the end of its tile row,
+/// after [`CHUNK`] tiles or at `j1`.
+fn chunks(tiling: Tiling, block: Block, (j0, j1): (usize, usize)) -> impl Iterator<Item = Chunk> {
+    let mut j = j0;
+    std::iter::from_fn(move || {
+        (j < j1).then(|| {
+            let tile = block.start + j;
+            let (ty, tx) = (tile / tiling.across, tile % tiling.across);
+            let len = CHUNK.min(tiling.across - tx).min(j1 - j);
+            let chunk = Chunk { j, ty, tx, len };
+            j += len;
+            chunk
+        })
+    })
 }
 
-/// `A dy Aᵀ` of one 2 x 2 output gradient (row-major): the gradient of the 4 x 4 product
-/// tile, row-major. The adjoint of [`output_tile`].
-#[inline(always)]
-fn output_grad_tile(dy: [f32; 4]) -> [f32; TAPS] {
-    // T = A dy (4 x 2), then T Aᵀ (4 x 4).
-    let t = [
-        [dy[0], dy[1]],
-        [dy[0] + dy[2], dy[1] + dy[3]],
-        [dy[0] - dy[2], dy[1] - dy[3]],
-        [-dy[2], -dy[3]],
-    ];
-    let mut m = [0.0f32; TAPS];
-    for (r, [a, b]) in t.into_iter().enumerate() {
-        m[r * 4] = a;
-        m[r * 4 + 1] = a + b;
-        m[r * 4 + 2] = a - b;
-        m[r * 4 + 3] = -b;
-    }
-    m
+multiversioned! {
+    /// Writes the transformed input patches of tiles `j0..j1` of `block`:
+    /// `patches[(ξ * Ci + ci) * block.len + j]`. `x` is the whole input `[batch, Ci, ih, iw]`.
+    ///
+    /// # Safety
+    /// `patches` must hold `16 * Ci * block.len` values, and no other thread may write the
+    /// patches of tiles `j0..j1` meanwhile.
+    unsafe fn transform_patches(
+        g: &ConvGeometry,
+        tiling: Tiling,
+        x: &[f32],
+        block: Block,
+        range: (usize, usize),
+        patches: SharedPtr,
+    ) => transform_patches_inline
 }
 
-/// Writes the transformed input patches of tiles `j0..j1` of `block`:
-/// `patches[(ξ * block.len + j) * Ci + ci]`. `x` is the whole input `[batch, Ci, ih, iw]`.
+/// The body of [`transform_patches`].
 ///
 /// # Safety
-/// `patches` must hold `16 * block.len * Ci` values, and no other thread may write the
-/// patches of tiles `j0..j1` meanwhile.
-unsafe fn transform_patches(
+/// As [`transform_patches`].
+#[inline(always)]
+unsafe fn transform_patches_inline(
     g: &ConvGeometry,
     tiling: Tiling,
     x: &[f32],
     block: Block,
-    (j0, j1): (usize, usize),
+    range: (usize, usize),
     patches: SharedPtr,
 ) {
     let ci_len = g.in_channels;
@@ -273,36 +274,46 @@ unsafe fn transform_patches(
     let plane = ih * iw;
     let item = &x[block.n * ci_len * plane..][..ci_len * plane];
     let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
-    for j in j0..j1 {
-        let (y0, x0) = tiling.origin(block.start + j);
-        let (r0, c0) = (y0 as isize - ph, x0 as isize - pw);
-        let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih as isize && c0 + 4 <= iw as isize;
+    let (ih, iw) = (ih as isize, iw as isize);
+    let mut edge = [[0.0f32; SPAN]; 4];
+    let mut v = [[0.0f32; CHUNK]; TAPS];
+    for chunk in chunks(tiling, block, range) {
+        let (r0, c0) = (2 * chunk.ty as isize - ph, 2 * chunk.tx as isize - pw);
+        let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih && c0 + SPAN as isize <= iw;
+        // The columns of the chunk's span inside the input (for chunks at an edge).
+        let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
         for ci in 0..ci_len {
             let channel = &item[ci * plane..][..plane];
-            let mut d = [[0.0f32; 4]; 4];
             if inside {
-                let base = r0 as usize * iw + c0 as usize;
-                for (r, row) in d.iter_mut().enumerate() {
-                    row.copy_from_slice(&channel[base + r * iw..][..4]);
-                }
+                let base = (r0 * iw + c0) as usize;
+                let rows = std::array::from_fn(|r| {
+                    let at = base + r * iw as usize;
+                    <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
+                });
+                patch_chunk(rows, &mut v);
             } else {
                 // Positions in the padding read zeros.
-                for (r, row) in d.iter_mut().enumerate() {
+                for (r, row) in edge.iter_mut().enumerate() {
+                    row.fill(0.0);
                     let y = r0 + r as isize;
-                    if y < 0 || y >= ih as isize {
-                        continue;
-                    }
-                    for (c, value) in row.iter_mut().enumerate() {
-                        let x = c0 + c as isize;
-                        if x >= 0 && x < iw as isize {
-                            *value = channel[y as usize * iw + x as usize];
-                        }
+                    if (0..ih).contains(&y) && first < last {
+                        let at = (y * iw) as usize;
+                        row[(first - c0) as usize..(last - c0) as usize]
+                            .copy_from_slice(&channel[at + first as usize..at + last as usize]);
                     }
                 }
+                patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
             }
-            for (xi, value) in patch_tile(&d).into_iter().enumerate() {
-                // SAFETY: `(ξ * nb + j) * Ci + ci` is inside the patches, and tile j is ours.
-                unsafe { *patches.get().add((xi * nb + j) * ci_len + ci) = value };
+            for (xi, values) in v.iter().enumerate() {
+                // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
+                // tiles are ours.
+                unsafe {
+                    store(
+                        values,
+                        patches.get().add((xi * ci_len + ci) * nb + chunk.j),
+                        chunk.len,
+                    )
+                };
             }
         }
     }
@@ -375,6 +386,66 @@ mod tests {
     use super::*;
     use crate::kernels::test_support::{geometry_2d, geometry_3d};
 
+    // The per-tile transforms: the definitions that the chunk transforms must equal.
+
+    /// `Bᵀ d B` of one 4 x 4 input patch, row-major.
+    pub(super) fn patch_tile(d: &[[f32; 4]; 4]) -> [f32; TAPS] {
+        // W = d B (per row), then Bᵀ W (per column).
+        let mut w = [[0.0f32; 4]; 4];
+        for (r, row) in d.iter().enumerate() {
+            w[r] = [
+                row[0] - row[2],
+                row[1] + row[2],
+                row[2] - row[1],
+                row[1] - row[3],
+            ];
+        }
+        let mut v = [0.0f32; TAPS];
+        for c in 0..4 {
+            v[c] = w[0][c] - w[2][c];
+            v[4 + c] = w[1][c] + w[2][c];
+            v[8 + c] = w[2][c] - w[1][c];
+            v[12 + c] = w[1][c] - w[3][c];
+        }
+        v
+    }
+
+    /// `Aᵀ m A` of one 4 x 4 product tile: the 2 x 2 output, row-major.
+    pub(super) fn output_tile(m: &[f32; TAPS]) -> [f32; 4] {
+        // T = Aᵀ m (2 x 4), then T A (2 x 2).
+        let mut t = [[0.0f32; 4]; 2];
+        for c in 0..4 {
+            t[0][c] = m[c] + m[4 + c] + m[8 + c];
+            t[1][c] = m[4 + c] - m[8 + c] - m[12 + c];
+        }
+        [
+            t[0][0] + t[0][1] + t[0][2],
+            t[0][1] - t[0][2] - t[0][3],
+            t[1][0] + t[1][1] + t[1][2],
+            t[1][1] - t[1][2] - t[1][3],
+        ]
+    }
+
+    /// `A dy Aᵀ` of one 2 x 2 output gradient (row-major): the gradient of the 4 x 4 product
+    /// tile, row-major. The adjoint of [`output_tile`].
+    pub(super) fn output_grad_tile(dy: [f32; 4]) -> [f32; TAPS] {
+        // T = A dy (4 x 2), then T Aᵀ (4 x 4).
+        let t = [
+            [dy[0], dy[1]],
+            [dy[0] + dy[2], dy[1] + dy[3]],
+            [dy[0] - dy[2], dy[1] - dy[3]],
+            [-dy[2], -dy[3]],
+        ];
+        let mut m = [0.0f32; TAPS];
+        for (r, [a, b]) in t.into_iter().enumerate() {
+            m[r * 4] = a;
+            m[r * 4 + 1] = a + b;
+            m[r * 4 + 2] = a - b;
+            m[r * 4 + 3] = -b;
+        }
+        m
+    }
+
     /// A 4 x 4 patch of 1..16 and the kernel 1..9.
     fn example() -> ([[f32; 4]; 4], [f32; 9]) {
         let d = std::array::from_fn(|r| std::array::from_fn(|c| (r * 4 + c + 1) as f32));
@@ -406,6 +477,106 @@ mod tests {
     }
 
     #[test]
+    fn the_chunk_transforms_are_the_per_tile_ones() {
+        use super::chunks::{WIDTH, output_chunk, output_grad_chunk};
+        use crate::kernels::test_support::values;
+        let seq = values(4 * SPAN + TAPS * CHUNK + 2 * WIDTH, 21);
+        let rows: [[f32; SPAN]; 4] =
+            std::array::from_fn(|r| std::array::from_fn(|c| seq[r * SPAN + c]));
+        let m: [[f32; CHUNK]; TAPS] =
+            std::array::from_fn(|xi| std::array::from_fn(|t| seq[4 * SPAN + xi * CHUNK + t]));
+        let dy: [[f32; WIDTH]; 2] = std::array::from_fn(|r| {
+            std::array::from_fn(|c| seq[4 * SPAN + TAPS * CHUNK + r * WIDTH + c])
+        });
+        let mut v = [[0.0f32; CHUNK]; TAPS];
+        patch_chunk(std::array::from_fn(|r| &rows[r]), &mut v);
+        let y = output_chunk(std::array::from_fn(|xi| &m[xi]));
+        let mut dm = [[0.0f32; CHUNK]; TAPS];
+        output_grad_chunk(std::array::from_fn(|r| &dy[r]), &mut dm);
+        for t in 0..CHUNK {
+            let d = std::array::from_fn(|r| std::array::from_fn(|c| rows[r][2 * t + c]));
+            let patch = patch_tile(&d);
+            let out = output_tile(&std::array::from_fn(|xi| m[xi][t]));
+            let grad = output_grad_tile([
+                dy[0][2 * t],
+                dy[0][2 * t + 1],
+                dy[1][2 * t],
+                dy[1][2 * t + 1],
+            ]);
+            for xi in 0..TAPS {
+                assert_eq!(v[xi][t], patch[xi], "patch value {xi} of tile {t}");
+                assert_eq!(dm[xi][t], grad[xi], "gradient value {xi} of tile {t}");
+            }
+            assert_eq!(
+                [y[0][2 * t], y[0][2 * t + 1], y[1][2 * t], y[1][2 * t + 1]],
+                out,
+                "tile {t}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_vector_build_of_the_patch_transform_equals_the_plain_one() {
+        use crate::kernels::test_support::values;
+        // Padding on every side, a tile row longer than a chunk, a block ending mid-row.
+        let g = geometry_2d(1, 3, 2, (7, 2 * CHUNK + 9), 3, 1, 1, 1);
+        let tiling = Tiling::of(&g);
+        let x = values(g.in_channels * g.input_len(), 22);
+        let block = Block {
+            n: 0,
+            start: 1,
+            len: tiling.per_item - 2,
+        };
+        let mut dispatched = vec![f32::NAN; TAPS * g.in_channels * block.len];
+        let mut plain = vec![0.0f32; dispatched.len()];
+        // SAFETY: both buffers hold the block's patches; one thread writes each.
+        unsafe {
+            transform_patches(
+                &g,
+                tiling,
+                &x,
+                block,
+                (0, block.len),
+                SharedPtr(dispatched.as_mut_ptr()),
+            );
+            transform_patches_inline(
+                &g,
+                tiling,
+                &x,
+                block,
+                (0, block.len),
+                SharedPtr(plain.as_mut_ptr()),
+            );
+        }
+        assert_eq!(dispatched, plain);
+    }
+
+    #[test]
+    fn chunks_cover_the_range_in_order_within_tile_rows() {
+        let tiling = Tiling {
+            across: CHUNK + 5,
+            per_item: 3 * (CHUNK + 5),
+        };
+        let block = Block {
+            n: 0,
+            start: 3,
+            len: 2 * CHUNK + 7,
+        };
+        let mut next = 1;
+        for chunk in chunks(tiling, block, (1, block.len)) {
+            assert_eq!(chunk.j, next);
+            let tile = block.start + chunk.j;
+            assert_eq!(
+                (chunk.ty, chunk.tx),
+                (tile / tiling.across, tile % tiling.across)
+            );
+            assert!(chunk.len >= 1 && chunk.len <= CHUNK && chunk.tx + chunk.len <= tiling.across);
+            next += chunk.len;
+        }
+        assert_eq!(next, block.len);
+    }
+
+    #[test]
     fn the_gradient_transforms_are_the_adjoints() {
         // <output_tile(m), dy> = <m, output_grad_tile(dy)> and <kernel_tile(k), du> =
         // <k, kernel_grad_tile(du)> for every m, dy, k, du: checked on basis vectors.
@@ -425,16 +596,27 @@ mod tests {
     #[test]
     fn faster_only_for_unit_stride_3x3_with_enough_work() {
         // (in, out channels), input size, kernel, stride, padding, dilation.
-        let faster =
-            |(ci, co), size, k, s, p, d| measured_faster(&geometry_2d(1, ci, co, size, k, s, p, d));
-        assert!(faster((128, 128), (32, 32), 3, 1, 1, 1));
-        assert!(faster((256, 128), (34, 34), 3, 1, 0, 1));
-        assert!(!faster((128, 128), (32, 32), 3, 2, 1, 1));
-        assert!(!faster((128, 128), (32, 32), 3, 1, 2, 2));
-        assert!(!faster((128, 128), (32, 32), 5, 1, 2, 1));
-        assert!(!faster((128, 1), (32, 32), 3, 1, 1, 1));
-        assert!(!faster((64, 128), (32, 32), 3, 1, 1, 1));
-        assert!(!faster((128, 128), (16, 16), 3, 1, 1, 1));
+        let g = |(ci, co), size, k, s, p, d| geometry_2d(1, ci, co, size, k, s, p, d);
+        let forward = |(ci, co), size, k, s, p, d| measured_faster(&g((ci, co), size, k, s, p, d));
+        let grad = |(ci, co), size, k, s, p, d| {
+            weight_grad_measured_faster(&g((ci, co), size, k, s, p, d))
+        };
+        assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
+        assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
+        assert!(forward((32, 64), (32, 32), 3, 1, 1, 1));
+        assert!(grad((96, 32), (32, 32), 3, 1, 1, 1));
+        // 32 x 32 channels: balance 16 < 20; 80 input channels: too few for the gradient.
+        assert!(!forward((32, 32), (32, 32), 3, 1, 1, 1));
+        assert!(forward((80, 256), (32, 32), 3, 1, 1, 1));
+        assert!(!grad((80, 256), (32, 32), 3, 1, 1, 1));
+        assert!(!forward((16, 512), (32, 32), 3, 1, 1, 1));
+        assert!(!forward((128, 128), (32, 32), 3, 2, 1, 1));
+        assert!(!forward((128, 128), (32, 32), 3, 1, 2, 2));
+        assert!(!forward((128, 128), (32, 32), 5, 1, 2, 1));
+        assert!(!forward((128, 1), (32, 32), 3, 1, 1, 1));
+        assert!(!forward((128, 128), (16, 16), 3, 1, 1, 1));
+        assert!(!grad((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!measured_faster(&geometry_3d()));
+        assert!(!weight_grad_measured_faster(&geometry_3d()));
     }
 }

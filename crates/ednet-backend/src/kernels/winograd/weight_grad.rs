@@ -4,9 +4,10 @@
 use rayon::prelude::*;
 
 use super::super::weight_grad::ConvGeometry;
+use super::chunks::{CHUNK, WIDTH, multiversioned, output_grad_chunk, store};
 use super::{
-    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, for_tile_ranges, kernel_grad_tile,
-    output_grad_tile, transform_patches,
+    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges,
+    kernel_grad_tile, transform_patches,
 };
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
@@ -38,7 +39,7 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     let widest = blocks.iter().map(|b| b.len).max().unwrap_or(0);
     let mut patches = vec![0.0f32; TAPS * widest * ci_len];
     let mut grads = vec![0.0f32; TAPS * widest * co_len];
-    // dU[ξ] as column-major Co x Ci matrices: `du[(ξ * Ci + ci) * Co + co]`.
+    // dU[ξ] as row-major Co x Ci matrices: `du[(ξ * Co + co) * Ci + ci]`.
     let mut du = vec![0.0f32; TAPS * ci_len * co_len];
     let (patches_at, grads_at) = (
         SharedPtr(patches.as_mut_ptr()),
@@ -56,23 +57,24 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
             }
         });
         (0..TAPS).into_par_iter().for_each(|xi| {
-            // SAFETY: ξ's product reads dM[ξ] and V[ξ] and writes only dU[ξ], in bounds; the
-            // first block overwrites dU, later ones add to it.
+            // SAFETY: ξ's product reads dM[ξ] (row-major Co x nb) and V[ξ] (row-major Ci x nb,
+            // read as its transpose) and writes only dU[ξ], in bounds; the first block
+            // overwrites dU, later ones add to it.
             unsafe {
                 gemm::gemm(
                     co_len,
                     ci_len,
                     nb,
-                    du_at.get().add(xi * ci_len * co_len),
-                    co_len as isize,
-                    1,
-                    b > 0,
-                    grads_at.get().add(xi * nb * co_len),
-                    co_len as isize,
-                    1,
-                    patches_at.get().add(xi * nb * ci_len),
+                    du_at.get().add(xi * co_len * ci_len),
                     1,
                     ci_len as isize,
+                    b > 0,
+                    grads_at.get().add(xi * co_len * nb),
+                    1,
+                    nb as isize,
+                    patches_at.get().add(xi * ci_len * nb),
+                    nb as isize,
+                    1,
                     1.0,
                     1.0,
                     false,
@@ -90,26 +92,42 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
         .for_each(|(co, row)| {
             for (ci, taps) in row.chunks_exact_mut(9).enumerate() {
                 let tile: [f32; TAPS] =
-                    std::array::from_fn(|xi| du[(xi * ci_len + ci) * co_len + co]);
+                    std::array::from_fn(|xi| du[(xi * co_len + co) * ci_len + ci]);
                 taps.copy_from_slice(&kernel_grad_tile(&tile));
             }
         });
     dw
 }
 
-/// Writes `dM = A dY Aᵀ` of tiles `j0..j1` of `block`: `grads[(ξ * block.len + j) * Co + co]`
-/// (an overhanging tile's positions past the output have no gradient). `dy` is the whole
-/// output gradient `[batch, Co, oh, ow]`.
+multiversioned! {
+    /// Writes `dM = A dY Aᵀ` of tiles `j0..j1` of `block`: `grads[(ξ * Co + co) * block.len + j]`
+    /// (an overhanging tile's positions past the output have no gradient). `dy` is the whole
+    /// output gradient `[batch, Co, oh, ow]`.
+    ///
+    /// # Safety
+    /// `grads` must hold `16 * Co * block.len` values, and no other thread may write the
+    /// gradients of tiles `j0..j1` meanwhile.
+    unsafe fn transform_grads(
+        g: &ConvGeometry,
+        tiling: Tiling,
+        dy: &[f32],
+        block: Block,
+        range: (usize, usize),
+        grads: SharedPtr,
+    ) => transform_grads_inline
+}
+
+/// The body of [`transform_grads`].
 ///
 /// # Safety
-/// `grads` must hold `16 * block.len * Co` values, and no other thread may write the
-/// gradients of tiles `j0..j1` meanwhile.
-unsafe fn transform_grads(
+/// As [`transform_grads`].
+#[inline(always)]
+unsafe fn transform_grads_inline(
     g: &ConvGeometry,
     tiling: Tiling,
     dy: &[f32],
     block: Block,
-    (j0, j1): (usize, usize),
+    range: (usize, usize),
     grads: SharedPtr,
 ) {
     let co_len = g.out_channels;
@@ -117,20 +135,39 @@ unsafe fn transform_grads(
     let [_, oh, ow] = g.output;
     let plane = oh * ow;
     let item = &dy[block.n * co_len * plane..][..co_len * plane];
-    for j in j0..j1 {
-        let (y0, x0) = tiling.origin(block.start + j);
-        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2));
+    let mut edge = [[0.0f32; WIDTH]; 2];
+    let mut m = [[0.0f32; CHUNK]; TAPS];
+    for chunk in chunks(tiling, block, range) {
+        let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
+        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
+        let whole = rows == 2 && cols == WIDTH;
         for co in 0..co_len {
             let at = co * plane + y0 * ow + x0;
-            let mut d = [0.0f32; 4];
-            for r in 0..rows {
-                for c in 0..cols {
-                    d[r * 2 + c] = item[at + r * ow + c];
+            if whole {
+                let rows = std::array::from_fn(|r| {
+                    let start = at + r * ow;
+                    <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
+                });
+                output_grad_chunk(rows, &mut m);
+            } else {
+                for (r, row) in edge.iter_mut().enumerate() {
+                    row.fill(0.0);
+                    if r < rows {
+                        row[..cols].copy_from_slice(&item[at + r * ow..][..cols]);
+                    }
                 }
+                output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
             }
-            for (xi, value) in output_grad_tile(d).into_iter().enumerate() {
-                // SAFETY: `(ξ * nb + j) * Co + co` is inside the gradients, and tile j is ours.
-                unsafe { *grads.get().add((xi * nb + j) * co_len + co) = value };
+            for (xi, values) in m.iter().enumerate() {
+                // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these
+                // tiles are ours.
+                unsafe {
+                    store(
+                        values,
+                        grads.get().add((xi * co_len + co) * nb + chunk.j),
+                        chunk.len,
+                    )
+                };
             }
         }
     }
@@ -180,7 +217,7 @@ mod tests {
         let fast = weight_grad_blocked(&g, &x, &dy, per_block);
         let slow = naive(&g, &x, &dy);
         assert_close("weight gradient", &g, &fast, &slow);
-        let im2col = super::super::super::weight_grad::conv_weight_grad(&g, &x, &dy);
+        let im2col = super::super::super::weight_grad::im2col_weight_grad(&g, &x, &dy);
         assert_as_accurate(&g, &fast, &im2col, &slow);
     }
 
