@@ -390,7 +390,7 @@ mod tests {
     fn winograd_layers_match_burn_forward_and_gradients() {
         use super::test_support::geometry_2d;
         device().seed(4);
-        let (ci, co, size) = (96, 48, (32, 40));
+        let (ci, co, size) = (256, 48, (32, 40));
         // The forward, the input gradient (the flipped convolution, Co -> Ci) and the weight
         // gradient of this layer all run as Winograd.
         let forward = geometry_2d(2, ci, co, size, 3, 1, 1, 1);

@@ -45,8 +45,10 @@ const MIN_CHANNELS: usize = 32;
 /// multiplications grow with `Ci·Co` per tile, the transforms with `Ci + Co`.
 const MIN_CHANNEL_BALANCE: usize = 20;
 
-/// Fewest input channels for which the weight gradient measured faster.
-const MIN_GRAD_IN_CHANNELS: usize = 96;
+/// Fewest input channels for which the weight gradient measured faster at both the training
+/// (320 x 640) and the inference (384 x 1280) size (`cargo bench --bench conv3x3`; with 128
+/// and 192 it was faster at one size and slower at the other).
+const MIN_GRAD_IN_CHANNELS: usize = 256;
 
 /// Fewest output positions per batch item for which Winograd measured faster (transforming
 /// the kernels costs more below; per item, so that a batch computes each item exactly as a
@@ -604,7 +606,8 @@ mod tests {
         assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
         assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
         assert!(forward((32, 64), (32, 32), 3, 1, 1, 1));
-        assert!(grad((96, 32), (32, 32), 3, 1, 1, 1));
+        assert!(grad((256, 32), (32, 32), 3, 1, 1, 1));
+        assert!(!grad((128, 128), (32, 32), 3, 1, 1, 1));
         // 32 x 32 channels: balance 16 < 20; 80 input channels: too few for the gradient.
         assert!(!forward((32, 32), (32, 32), 3, 1, 1, 1));
         assert!(forward((80, 256), (32, 32), 3, 1, 1, 1));
