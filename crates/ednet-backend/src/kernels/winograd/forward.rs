@@ -39,11 +39,15 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
             out: SharedPtr(y.as_mut_ptr().cast()),
         };
         if blocks.len() >= 2 * workers {
-            // Many blocks: each worker runs whole blocks, in a workspace of its own.
+            // Many blocks: each task runs a share of whole blocks in a workspace of its own
+            // (two shares per worker, for balance).
             blocks
-                .par_iter()
-                .for_each_init(Workspace::default, |ws, block| {
-                    conv.block(*block, ws, false)
+                .par_chunks(blocks.len().div_ceil(2 * workers))
+                .for_each(|share| {
+                    let mut ws = Workspace::default();
+                    for block in share {
+                        conv.block(*block, &mut ws, false);
+                    }
                 });
         } else {
             // Few blocks: each block's transforms and products run on all workers.
