@@ -41,9 +41,11 @@ const TAPS: usize = 16;
 /// conv3x3`: with 16, the transforms cost more than the saved multiplications).
 const MIN_CHANNELS: usize = 32;
 
-/// Least `Ci·Co / (Ci + Co)` for which the forward pass measured faster: the saved
-/// multiplications grow with `Ci·Co` per tile, the transforms with `Ci + Co`.
-const MIN_CHANNEL_BALANCE: usize = 20;
+/// Least `Ci·Co / (Ci + Co)` for which the forward pass measured faster at the training sizes
+/// (256 x 512, 320 x 640) as well as at the inference size: the saved multiplications grow
+/// with `Ci·Co` per tile, the transforms with `Ci + Co`. (96 -> 32 and 32 -> 64, at 24 and
+/// 21, were faster only at 384 x 1280.)
+const MIN_CHANNEL_BALANCE: usize = 25;
 
 /// Fewest input channels for which the weight gradient measured faster at both the training
 /// (320 x 640) and the inference (384 x 1280) size (`cargo bench --bench conv3x3`; with 128
@@ -605,10 +607,11 @@ mod tests {
         };
         assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
         assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
-        assert!(forward((32, 64), (32, 32), 3, 1, 1, 1));
+        assert!(forward((256, 32), (32, 32), 3, 1, 1, 1));
+        assert!(!forward((96, 32), (32, 32), 3, 1, 1, 1));
         assert!(grad((256, 32), (32, 32), 3, 1, 1, 1));
         assert!(!grad((128, 128), (32, 32), 3, 1, 1, 1));
-        // 32 x 32 channels: balance 16 < 20; 80 input channels: too few for the gradient.
+        // 32 x 32 channels: balance 16 < 25; 80 input channels: too few for the gradient.
         assert!(!forward((32, 32), (32, 32), 3, 1, 1, 1));
         assert!(forward((80, 256), (32, 32), 3, 1, 1, 1));
         assert!(!grad((80, 256), (32, 32), 3, 1, 1, 1));
