@@ -374,16 +374,20 @@ mod tests {
                 .with_dilation([dilation, dilation])
                 .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
                 .init(&device());
-            let x = input([2, 3, size.0, size.1]);
-            let bias = conv.bias.clone().unwrap();
-            compare(
-                x,
-                &conv.weight,
-                &bias,
-                |x| ours_2d(&conv, x),
-                |x| conv.forward(x),
-            );
+            compare_2d(&conv, input([2, 3, size.0, size.1]));
         }
+    }
+
+    /// [`compare`] of our 2-D convolution with Burn's layer.
+    fn compare_2d(conv: &Conv2d, x: Tensor<4>) {
+        let bias = conv.bias.clone().unwrap();
+        compare(
+            x,
+            &conv.weight,
+            &bias,
+            |x| ours_2d(conv, x),
+            |x| conv.forward(x),
+        );
     }
 
     #[test]
@@ -401,15 +405,7 @@ mod tests {
         let conv = Conv2dConfig::new([ci, co], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device());
-        let x = input([2, ci, size.0, size.1]);
-        let bias = conv.bias.clone().unwrap();
-        compare(
-            x,
-            &conv.weight,
-            &bias,
-            |x| ours_2d(&conv, x),
-            |x| conv.forward(x),
-        );
+        compare_2d(&conv, input([2, ci, size.0, size.1]));
     }
 
     #[test]
