@@ -171,49 +171,37 @@ multiversioned! {
         block: Block,
         range: (usize, usize),
         products: SharedPtr,
-    ) => outputs_inline
-}
-
-/// The body of [`outputs`].
-///
-/// # Safety
-/// As [`outputs`].
-#[inline(always)]
-unsafe fn outputs_inline(
-    conv: &Forward<'_>,
-    block: Block,
-    range: (usize, usize),
-    products: SharedPtr,
-) {
-    let g = conv.g;
-    let co_len = g.out_channels;
-    let nb = block.len;
-    let [_, oh, ow] = g.output;
-    let plane = oh * ow;
-    let item = block.n * co_len * plane;
-    let mut short = [[0.0f32; CHUNK]; TAPS];
-    for chunk in chunks(conv.tiling, block, range) {
-        let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
-        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
-        for co in 0..co_len {
-            // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
-            // them; a short chunk's values are copied into a whole one.
-            let y = unsafe {
-                let at = |xi: usize| products.get().add((xi * co_len + co) * nb + chunk.j);
-                if chunk.len == CHUNK {
-                    output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
-                } else {
-                    for (xi, values) in short.iter_mut().enumerate() {
-                        std::ptr::copy_nonoverlapping(at(xi), values.as_mut_ptr(), chunk.len);
+    ) / outputs_plain {
+        let g = conv.g;
+        let co_len = g.out_channels;
+        let nb = block.len;
+        let [_, oh, ow] = g.output;
+        let plane = oh * ow;
+        let item = block.n * co_len * plane;
+        let mut short = [[0.0f32; CHUNK]; TAPS];
+        for chunk in chunks(conv.tiling, block, range) {
+            let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
+            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
+            for co in 0..co_len {
+                // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
+                // them; a short chunk's values are copied into a whole one.
+                let y = unsafe {
+                    let at = |xi: usize| products.get().add((xi * co_len + co) * nb + chunk.j);
+                    if chunk.len == CHUNK {
+                        output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
+                    } else {
+                        for (xi, values) in short.iter_mut().enumerate() {
+                            std::ptr::copy_nonoverlapping(at(xi), values.as_mut_ptr(), chunk.len);
+                        }
+                        output_chunk(std::array::from_fn(|xi| &short[xi]))
                     }
-                    output_chunk(std::array::from_fn(|xi| &short[xi]))
+                };
+                let at = item + co * plane + y0 * ow + x0;
+                for (r, values) in y.iter().enumerate().take(rows) {
+                    // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
+                    // the output.
+                    unsafe { store(values, conv.out.get().add(at + r * ow), cols) };
                 }
-            };
-            let at = item + co * plane + y0 * ow + x0;
-            for (r, values) in y.iter().enumerate().take(rows) {
-                // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
-                // the output.
-                unsafe { store(values, conv.out.get().add(at + r * ow), cols) };
             }
         }
     }

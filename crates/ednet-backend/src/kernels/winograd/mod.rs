@@ -62,9 +62,11 @@ const MIN_POSITIONS: usize = 1024;
 /// and the products; measured faster than 4x and 8x that).
 const PRODUCT_FLOATS: usize = 1 << 13;
 
-/// A 2-D 3 x 3 convolution at stride and dilation 1, with enough channels and positions for
-/// Winograd to pay.
-fn eligible(g: &ConvGeometry) -> bool {
+/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
+/// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
+/// stride and dilation 1, enough channels and positions.
+/// [`super::conv_forward::conv_forward`] dispatches on it.
+pub fn measured_faster(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
         && g.kernel == [1, 3, 3]
@@ -77,19 +79,11 @@ fn eligible(g: &ConvGeometry) -> bool {
         && g.output_len() >= MIN_POSITIONS
 }
 
-/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
-/// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
-/// stride and dilation 1, enough channels and positions.
-/// [`super::conv_forward::conv_forward`] dispatches on it.
-pub fn measured_faster(g: &ConvGeometry) -> bool {
-    eligible(g)
-}
-
 /// Whether this convolution's weight gradient measured faster as F(2 x 2, 3 x 3) than as
 /// im2col: as [`measured_faster`], with at least [`MIN_GRAD_IN_CHANNELS`] input channels.
 /// [`super::weight_grad::conv_weight_grad`] dispatches on it.
 pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
-    eligible(g) && g.in_channels >= MIN_GRAD_IN_CHANNELS
+    measured_faster(g) && g.in_channels >= MIN_GRAD_IN_CHANNELS
 }
 
 /// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
@@ -256,68 +250,54 @@ multiversioned! {
         block: Block,
         range: (usize, usize),
         patches: SharedPtr,
-    ) => transform_patches_inline
-}
-
-/// The body of [`transform_patches`].
-///
-/// # Safety
-/// As [`transform_patches`].
-#[inline(always)]
-unsafe fn transform_patches_inline(
-    g: &ConvGeometry,
-    tiling: Tiling,
-    x: &[f32],
-    block: Block,
-    range: (usize, usize),
-    patches: SharedPtr,
-) {
-    let ci_len = g.in_channels;
-    let nb = block.len;
-    let [_, ih, iw] = g.input;
-    let plane = ih * iw;
-    let item = &x[block.n * ci_len * plane..][..ci_len * plane];
-    let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
-    let (ih, iw) = (ih as isize, iw as isize);
-    let mut edge = [[0.0f32; SPAN]; 4];
-    let mut v = [[0.0f32; CHUNK]; TAPS];
-    for chunk in chunks(tiling, block, range) {
-        let (r0, c0) = (2 * chunk.ty as isize - ph, 2 * chunk.tx as isize - pw);
-        let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih && c0 + SPAN as isize <= iw;
-        // The columns of the chunk's span inside the input (for chunks at an edge).
-        let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
-        for ci in 0..ci_len {
-            let channel = &item[ci * plane..][..plane];
-            if inside {
-                let base = (r0 * iw + c0) as usize;
-                let rows = std::array::from_fn(|r| {
-                    let at = base + r * iw as usize;
-                    <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
-                });
-                patch_chunk(rows, &mut v);
-            } else {
-                // Positions in the padding read zeros.
-                for (r, row) in edge.iter_mut().enumerate() {
-                    row.fill(0.0);
-                    let y = r0 + r as isize;
-                    if (0..ih).contains(&y) && first < last {
-                        let at = (y * iw) as usize;
-                        row[(first - c0) as usize..(last - c0) as usize]
-                            .copy_from_slice(&channel[at + first as usize..at + last as usize]);
+    ) / transform_patches_plain {
+        let ci_len = g.in_channels;
+        let nb = block.len;
+        let [_, ih, iw] = g.input;
+        let plane = ih * iw;
+        let item = &x[block.n * ci_len * plane..][..ci_len * plane];
+        let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
+        let (ih, iw) = (ih as isize, iw as isize);
+        let mut edge = [[0.0f32; SPAN]; 4];
+        let mut v = [[0.0f32; CHUNK]; TAPS];
+        for chunk in chunks(tiling, block, range) {
+            let (r0, c0) = (2 * chunk.ty as isize - ph, 2 * chunk.tx as isize - pw);
+            let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih && c0 + SPAN as isize <= iw;
+            // The columns of the chunk's span inside the input (for chunks at an edge).
+            let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
+            for ci in 0..ci_len {
+                let channel = &item[ci * plane..][..plane];
+                if inside {
+                    let base = (r0 * iw + c0) as usize;
+                    let rows = std::array::from_fn(|r| {
+                        let at = base + r * iw as usize;
+                        <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
+                    });
+                    patch_chunk(rows, &mut v);
+                } else {
+                    // Positions in the padding read zeros.
+                    for (r, row) in edge.iter_mut().enumerate() {
+                        row.fill(0.0);
+                        let y = r0 + r as isize;
+                        if (0..ih).contains(&y) && first < last {
+                            let at = (y * iw) as usize;
+                            row[(first - c0) as usize..(last - c0) as usize]
+                                .copy_from_slice(&channel[at + first as usize..at + last as usize]);
+                        }
                     }
+                    patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
                 }
-                patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
-            }
-            for (xi, values) in v.iter().enumerate() {
-                // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
-                // tiles are ours.
-                unsafe {
-                    store(
-                        values,
-                        patches.get().add((xi * ci_len + ci) * nb + chunk.j),
-                        chunk.len,
-                    )
-                };
+                for (xi, values) in v.iter().enumerate() {
+                    // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
+                    // tiles are ours.
+                    unsafe {
+                        store(
+                            values,
+                            patches.get().add((xi * ci_len + ci) * nb + chunk.j),
+                            chunk.len,
+                        )
+                    };
+                }
             }
         }
     }
@@ -543,7 +523,7 @@ mod tests {
                 (0, block.len),
                 SharedPtr(dispatched.as_mut_ptr()),
             );
-            transform_patches_inline(
+            transform_patches_plain(
                 &g,
                 tiling,
                 &x,

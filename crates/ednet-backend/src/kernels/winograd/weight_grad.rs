@@ -114,60 +114,46 @@ multiversioned! {
         block: Block,
         range: (usize, usize),
         grads: SharedPtr,
-    ) => transform_grads_inline
-}
-
-/// The body of [`transform_grads`].
-///
-/// # Safety
-/// As [`transform_grads`].
-#[inline(always)]
-unsafe fn transform_grads_inline(
-    g: &ConvGeometry,
-    tiling: Tiling,
-    dy: &[f32],
-    block: Block,
-    range: (usize, usize),
-    grads: SharedPtr,
-) {
-    let co_len = g.out_channels;
-    let nb = block.len;
-    let [_, oh, ow] = g.output;
-    let plane = oh * ow;
-    let item = &dy[block.n * co_len * plane..][..co_len * plane];
-    let mut edge = [[0.0f32; WIDTH]; 2];
-    let mut m = [[0.0f32; CHUNK]; TAPS];
-    for chunk in chunks(tiling, block, range) {
-        let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
-        let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
-        let whole = rows == 2 && cols == WIDTH;
-        for co in 0..co_len {
-            let at = co * plane + y0 * ow + x0;
-            if whole {
-                let rows = std::array::from_fn(|r| {
-                    let start = at + r * ow;
-                    <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
-                });
-                output_grad_chunk(rows, &mut m);
-            } else {
-                for (r, row) in edge.iter_mut().enumerate() {
-                    row.fill(0.0);
-                    if r < rows {
-                        row[..cols].copy_from_slice(&item[at + r * ow..][..cols]);
+    ) / transform_grads_plain {
+        let co_len = g.out_channels;
+        let nb = block.len;
+        let [_, oh, ow] = g.output;
+        let plane = oh * ow;
+        let item = &dy[block.n * co_len * plane..][..co_len * plane];
+        let mut edge = [[0.0f32; WIDTH]; 2];
+        let mut m = [[0.0f32; CHUNK]; TAPS];
+        for chunk in chunks(tiling, block, range) {
+            let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
+            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
+            let whole = rows == 2 && cols == WIDTH;
+            for co in 0..co_len {
+                let at = co * plane + y0 * ow + x0;
+                if whole {
+                    let rows = std::array::from_fn(|r| {
+                        let start = at + r * ow;
+                        <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
+                    });
+                    output_grad_chunk(rows, &mut m);
+                } else {
+                    for (r, row) in edge.iter_mut().enumerate() {
+                        row.fill(0.0);
+                        if r < rows {
+                            row[..cols].copy_from_slice(&item[at + r * ow..][..cols]);
+                        }
                     }
+                    output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
                 }
-                output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
-            }
-            for (xi, values) in m.iter().enumerate() {
-                // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these
-                // tiles are ours.
-                unsafe {
-                    store(
-                        values,
-                        grads.get().add((xi * co_len + co) * nb + chunk.j),
-                        chunk.len,
-                    )
-                };
+                for (xi, values) in m.iter().enumerate() {
+                    // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these
+                    // tiles are ours.
+                    unsafe {
+                        store(
+                            values,
+                            grads.get().add((xi * co_len + co) * nb + chunk.j),
+                            chunk.len,
+                        )
+                    };
+                }
             }
         }
     }
