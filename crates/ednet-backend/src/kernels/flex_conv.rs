@@ -9,8 +9,9 @@
 //!   convolution with the kernel's two channel axes swapped and its taps flipped, padded by
 //!   `dilation * (k - 1) - padding`.
 //!
-//! Only the strided transposed cases (a transposed convolution's forward, a convolution's input
-//! gradient) stay with Burn's kernels.
+//! The strided transposed cases (a transposed convolution's forward, a convolution's input
+//! gradient) are the strided convolution's adjoint, [`conv_adjoint`](super::conv_adjoint);
+//! only 3-D ones strided in depth stay with Burn's kernels.
 //!
 //! Each entry point returns the caller's input tensor in `Err` when it does not apply (another
 //! backend, a dtype other than f32), so that the caller can run the layer's own `forward`.
@@ -28,6 +29,7 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
+use super::conv_adjoint;
 use super::conv_forward::conv_forward;
 use super::flex_operand::{Ad, AdTensor, Operand, operand};
 use super::pointwise::build;
@@ -172,7 +174,8 @@ fn conv_nd_forward<const N: usize>(
     convolve(&x, &weight, &Hyper::of_conv(&options))
 }
 
-/// A transposed convolution's forward: a convolution at stride 1, Burn's own when strided.
+/// A transposed convolution's forward: a convolution at stride 1, the strided adjoint
+/// ([`conv_adjoint`]) otherwise, Burn's own when grouped.
 fn transposed_forward(
     x: FlexTensor,
     weight: FlexTensor,
@@ -182,8 +185,67 @@ fn transposed_forward(
     let extra = lift(options.padding_out, 0);
     match adjoint.flipped(kernel_of(&weight), extra) {
         Some(h) => convolve(&x, &swap_and_flip(weight), &h),
+        None if options.groups == 1 => {
+            let output = transposed_size(&x.shape(), kernel_of(&weight), &options);
+            match strided_adjoint(&x, &weight, &adjoint, output) {
+                Some(y) => y,
+                None => Flex::conv_transpose2d(x, weight, None, options),
+            }
+        }
         None => Flex::conv_transpose2d(x, weight, None, options),
     }
+}
+
+/// The spatial output size of a 2-D transposed convolution of `x` (as depth, height, width).
+fn transposed_size(x: &Shape, kernel: [usize; 3], options: &ConvTransposeOptions<2>) -> [usize; 3] {
+    let size = |i: usize| {
+        ((x[i + 2] - 1) * options.stride[i]
+            + options.dilation[i] * (kernel[i + 1] - 1)
+            + 1
+            + options.padding_out[i])
+            .saturating_sub(2 * options.padding[i])
+    };
+    [1, size(0), size(1)]
+}
+
+/// The adjoint of the strided convolution `h` with kernel `w` (`[out, in, k...]`) applied to
+/// `dy`, shaped like that convolution's input of spatial size `input`: a convolution's input
+/// gradient, or a transposed convolution's forward. `None` where [`conv_adjoint`] does not
+/// apply.
+fn strided_adjoint(
+    dy: &FlexTensor,
+    w: &FlexTensor,
+    h: &Hyper,
+    input: [usize; 3],
+) -> Option<FlexTensor> {
+    let (dy_shape, w_shape) = (dy.shape(), w.shape());
+    let g = ConvGeometry {
+        batch: dy_shape[0],
+        in_channels: w_shape[1],
+        out_channels: w_shape[0],
+        input,
+        output: spatial(&dy_shape),
+        kernel: spatial(&w_shape),
+        stride: h.stride,
+        padding: h.padding.map(|p| p.0),
+        dilation: h.dilation,
+    };
+    if !conv_adjoint::applies(&g) || dy_shape[1] != g.out_channels {
+        return None;
+    }
+    let (dyc, wc) = (dy.to_contiguous(), w.to_contiguous());
+    let values = conv_adjoint::conv_adjoint(
+        &g,
+        dyc.as_slice::<f32>().expect("contiguous f32"),
+        wc.as_slice::<f32>().expect("contiguous f32"),
+    );
+    let mut shape = vec![g.batch, g.in_channels];
+    shape.extend_from_slice(if dy_shape.num_dims() == 4 {
+        &input[1..]
+    } else {
+        &input[..]
+    });
+    Some(FlexTensor::from_data(TensorData::new(values, shape)))
 }
 
 /// Both tensors as burn-flex tensors of f32: plain ones, or autodiff ones.
@@ -312,34 +374,40 @@ fn weight_grad(source: &FlexTensor, grad: &FlexTensor, h: &Hyper, shape: Shape) 
 }
 
 /// A convolution's input gradient: at stride 1 a convolution of `grad` with the swapped and
-/// flipped kernel, Burn's own otherwise.
+/// flipped kernel, the strided adjoint ([`conv_adjoint`]) where it applies, Burn's own
+/// otherwise.
 fn conv_input_grad<const N: usize>(
     x: FlexTensor,
     weight: FlexTensor,
     grad: FlexTensor,
     options: ConvOptions<N>,
 ) -> FlexTensor {
-    match Hyper::of_conv(&options).flipped(kernel_of(&weight), [0; 3]) {
-        Some(h) => convolve(&grad, &swap_and_flip(weight), &h),
-        None if N == 2 => {
-            let options = ConvOptions::<2>::new_with_padding(
-                [options.stride[N - 2], options.stride[N - 1]],
-                [options.padding[N - 2], options.padding[N - 1]],
-                [options.dilation[N - 2], options.dilation[N - 1]],
-                options.groups,
-            );
-            Flex::conv2d_x_backward(x, weight, grad, options)
-        }
-        None => {
-            let lifted = |v: [usize; N]| lift(v, 1);
-            let options = ConvOptions::<3>::new_with_padding(
-                lifted(options.stride),
-                lift(options.padding, (0, 0)),
-                lifted(options.dilation),
-                options.groups,
-            );
-            Flex::conv3d_x_backward(x, weight, grad, options)
-        }
+    let h = Hyper::of_conv(&options);
+    if let Some(flipped) = h.flipped(kernel_of(&weight), [0; 3]) {
+        return convolve(&grad, &swap_and_flip(weight), &flipped);
+    }
+    if options.groups == 1
+        && let Some(dx) = strided_adjoint(&grad, &weight, &h, spatial(&x.shape()))
+    {
+        return dx;
+    }
+    if N == 2 {
+        let options = ConvOptions::<2>::new_with_padding(
+            [options.stride[N - 2], options.stride[N - 1]],
+            [options.padding[N - 2], options.padding[N - 1]],
+            [options.dilation[N - 2], options.dilation[N - 1]],
+            options.groups,
+        );
+        Flex::conv2d_x_backward(x, weight, grad, options)
+    } else {
+        let lifted = |v: [usize; N]| lift(v, 1);
+        let options = ConvOptions::<3>::new_with_padding(
+            lifted(options.stride),
+            lift(options.padding, (0, 0)),
+            lifted(options.dilation),
+            options.groups,
+        );
+        Flex::conv3d_x_backward(x, weight, grad, options)
     }
 }
 

@@ -12,6 +12,7 @@
 //! [`crate::ops::restride_single_channel`]).
 
 pub mod adam;
+pub mod conv_adjoint;
 pub mod conv_forward;
 pub mod correlation;
 #[cfg(feature = "flex")]
