@@ -71,6 +71,8 @@ fn compare(rounds: usize, a: impl Fn() -> Vec<f32>, b: impl Fn() -> Vec<f32>) ->
 }
 
 fn main() {
+    // As the binaries run: freed memory kept for reuse, subnormals flushed, one worker per core.
+    ednet_backend::cpu::configure_cpu_threads(0).expect("thread pool");
     let (numbers, names): (Vec<String>, Vec<String>) = std::env::args()
         .skip(1)
         .partition(|a| a.parse::<usize>().is_ok());

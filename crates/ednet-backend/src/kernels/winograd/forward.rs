@@ -6,7 +6,7 @@ use super::super::uninit::written_by;
 use super::super::weight_grad::ConvGeometry;
 use super::chunks::{CHUNK, multiversioned, output_chunk, store};
 use super::{
-    Block, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_tile,
+    Block, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_rows,
     tiles_per_block, transform_patches,
 };
 
@@ -15,7 +15,7 @@ use super::{
 /// geometry's padding, no bias; all contiguous. Any channel count and size: [`super::measured_faster`]
 /// says when this is faster than im2col.
 pub fn conv3x3(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    conv3x3_blocked(g, x, w, tiles_per_block(g.in_channels))
+    conv3x3_blocked(g, x, w, tiles_per_block(g))
 }
 
 /// [`conv3x3`] with blocks of at most `per_block` tiles.
@@ -79,15 +79,8 @@ fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
     // One task per output channel: its row of every U[ξ].
     let out = SharedPtr(u.as_mut_ptr());
     (0..co_len).into_par_iter().for_each(|co| {
-        for ci in 0..ci_len {
-            let k = &w[(co * ci_len + ci) * 9..][..9];
-            let tile = kernel_tile(k.try_into().expect("nine taps"));
-            for (xi, value) in tile.into_iter().enumerate() {
-                // SAFETY: `(ξ * Co + co) * Ci + ci` is inside `u`, and only task `co` writes
-                // row `co`.
-                unsafe { *out.get().add((xi * co_len + co) * ci_len + ci) = value };
-            }
-        }
+        // SAFETY: `u` holds 16 * Co * Ci values, and only task `co` writes row `co`.
+        unsafe { kernel_rows(&w[co * ci_len * 9..][..ci_len * 9], ci_len, co, co_len, out) };
     });
     u
 }
@@ -267,7 +260,7 @@ mod tests {
         let g = geometry_2d(1, 16, 24, (70, 130), 3, 1, 1, 1);
         let x = values(g.batch * g.in_channels * g.input_len(), 9);
         let w = values(g.weight_len(), 10);
-        assert!(Tiling::of(&g).per_item > 2 * tiles_per_block(16));
+        assert!(Tiling::of(&g).per_item > 2 * tiles_per_block(&g));
         assert_close("forward", &g, &conv3x3(&g, &x, &w), &naive(&g, &x, &w));
     }
 }

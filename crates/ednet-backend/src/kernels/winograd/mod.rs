@@ -52,10 +52,11 @@ const MIN_CHANNEL_BALANCE: usize = 25;
 /// and 192 it was faster at one size and slower at the other).
 const MIN_GRAD_IN_CHANNELS: usize = 256;
 
-/// Fewest output positions per batch item for which Winograd measured faster (transforming
-/// the kernels costs more below; per item, so that a batch computes each item exactly as a
-/// batch of one does).
-const MIN_POSITIONS: usize = 1024;
+/// Fewest output positions per batch item for which Winograd measured faster (512 and 800,
+/// conv4_1 at 256 x 512 and 320 x 640, were faster; 200, conv5_1 and iconv5 at 320 x 640,
+/// slower: the transformed kernels, up to 32 MB, cost more than the saved multiplications).
+/// Per item, so that a batch computes each item exactly as a batch of one does.
+const MIN_POSITIONS: usize = 512;
 
 /// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (32 KB: a
 /// block's transformed inputs and products stay in a core's L2 cache between the transforms
@@ -88,9 +89,17 @@ pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
 
 /// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
 /// bounds that keep the matrix products wide enough.
-fn tiles_per_block(in_channels: usize) -> usize {
-    (PRODUCT_FLOATS / in_channels).clamp(64, 1024)
+fn tiles_per_block(g: &ConvGeometry) -> usize {
+    let per_item = Tiling::of(g).per_item;
+    if per_item <= SMALL_PLANE_TILES {
+        return per_item;
+    }
+    (PRODUCT_FLOATS / g.in_channels).clamp(64, 1024)
 }
+
+/// Most tiles per batch item for which one block holds them all: the transformed kernels
+/// (up to 32 MB) are then read once per item rather than once per block.
+const SMALL_PLANE_TILES: usize = 256;
 
 /// The tiling of one convolution's output into 2 x 2 tiles.
 #[derive(Debug, Clone, Copy)]
@@ -166,6 +175,7 @@ fn for_tile_ranges(len: usize, f: impl Fn(usize, usize) + Sync) {
 }
 
 /// `G g Gᵀ` of one 3 x 3 kernel (row-major), row-major 4 x 4.
+#[inline(always)]
 fn kernel_tile(k: [f32; 9]) -> [f32; TAPS] {
     // T = G g (4 x 3), then T Gᵀ (4 x 4).
     let mut t = [[0.0f32; 3]; 4];
@@ -189,6 +199,7 @@ fn kernel_tile(k: [f32; 9]) -> [f32; TAPS] {
 
 /// `Gᵀ du G` of one transformed kernel gradient (row-major 4 x 4): the 3 x 3 kernel's
 /// gradient, row-major. The adjoint of [`kernel_tile`].
+#[inline(always)]
 fn kernel_grad_tile(du: &[f32; TAPS]) -> [f32; 9] {
     // T = Gᵀ du (3 x 4), then T G (3 x 3).
     let mut t = [[0.0f32; 4]; 3];
@@ -206,6 +217,85 @@ fn kernel_grad_tile(du: &[f32; TAPS]) -> [f32; 9] {
         k[r * 3 + 2] = 0.5 * (d1 + d2) + d3;
     }
     k
+}
+
+multiversioned! {
+    /// [`kernel_tile`] of the kernels `(co, ci)` of one output channel `co`, [`CHUNK`] input
+    /// channels at a time (a vector lane per kernel): `kernels` holds their nine taps each
+    /// (`[ci][3][3]`), and `U[ξ][co][ci]` is written at `u[(ξ * Co + co) * Ci + ci]`.
+    ///
+    /// # Safety
+    /// `u` must hold `16 * Co * Ci` values, and no other thread may write row `co` of any
+    /// `U[ξ]` meanwhile.
+    unsafe fn kernel_rows(
+        kernels: &[f32],
+        ci_len: usize,
+        co: usize,
+        co_len: usize,
+        u: SharedPtr,
+    ) / kernel_rows_plain {
+        let mut k = [[0.0f32; CHUNK]; 9];
+        let mut out = [[0.0f32; CHUNK]; TAPS];
+        for ci in (0..ci_len).step_by(CHUNK) {
+            let len = CHUNK.min(ci_len - ci);
+            for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact(9).enumerate() {
+                for (t, value) in taps.iter().enumerate() {
+                    k[t][lane] = *value;
+                }
+            }
+            for lane in 0..CHUNK {
+                let tile = kernel_tile(std::array::from_fn(|t| k[t][lane]));
+                for (row, value) in out.iter_mut().zip(tile) {
+                    row[lane] = value;
+                }
+            }
+            for (xi, values) in out.iter().enumerate() {
+                // SAFETY: `len` values from `(ξ * Co + co) * Ci + ci` are inside row `co` of
+                // U[ξ], which is ours.
+                unsafe { store(values, u.get().add((xi * co_len + co) * ci_len + ci), len) };
+            }
+        }
+    }
+}
+
+multiversioned! {
+    /// [`kernel_grad_tile`] of the transformed gradients `dU[ξ][co][ci]` of one output
+    /// channel `co`, [`CHUNK`] input channels at a time: `du` holds every `dU[ξ]` (row-major
+    /// `Co x Ci`), and the nine taps of each are written to `kernels` (`[ci][3][3]`).
+    ///
+    /// # Safety
+    /// None beyond the slices' bounds (a multiversioned function is `unsafe`).
+    unsafe fn kernel_grad_rows(
+        du: &[f32],
+        ci_len: usize,
+        co: usize,
+        co_len: usize,
+        kernels: &mut [f32],
+    ) / kernel_grad_rows_plain {
+        let mut d = [[0.0f32; CHUNK]; TAPS];
+        let mut out = [[0.0f32; CHUNK]; 9];
+        for ci in (0..ci_len).step_by(CHUNK) {
+            let len = CHUNK.min(ci_len - ci);
+            for (xi, lanes) in d.iter_mut().enumerate() {
+                let row = &du[(xi * co_len + co) * ci_len + ci..][..len];
+                match <&[f32; CHUNK]>::try_from(row) {
+                    Ok(whole) => *lanes = *whole,
+                    Err(_) => lanes[..len].copy_from_slice(row),
+                }
+            }
+            for lane in 0..CHUNK {
+                let k = kernel_grad_tile(&std::array::from_fn(|xi| d[xi][lane]));
+                for (row, value) in out.iter_mut().zip(k) {
+                    row[lane] = value;
+                }
+            }
+            for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact_mut(9).enumerate() {
+                for (t, value) in taps.iter_mut().enumerate() {
+                    *value = out[t][lane];
+                }
+            }
+        }
+    }
 }
 
 /// A run of at most [`CHUNK`] consecutive tiles of one tile row, inside one block.
@@ -578,6 +668,43 @@ mod tests {
     }
 
     #[test]
+    fn the_row_kernel_transforms_are_the_per_kernel_ones() {
+        // 37 input channels: two whole chunks of lanes and a short one.
+        let (ci_len, co_len) = (37, 3);
+        let w = crate::kernels::test_support::values(co_len * ci_len * 9, 21);
+        let mut u = vec![0.0f32; TAPS * co_len * ci_len];
+        let du = crate::kernels::test_support::values(TAPS * co_len * ci_len, 22);
+        let mut dw = vec![0.0f32; co_len * ci_len * 9];
+        for co in 0..co_len {
+            let kernels = &w[co * ci_len * 9..][..ci_len * 9];
+            // SAFETY: `u` holds 16 * Co * Ci values; one thread.
+            unsafe { kernel_rows(kernels, ci_len, co, co_len, SharedPtr(u.as_mut_ptr())) };
+            let row = &mut dw[co * ci_len * 9..][..ci_len * 9];
+            // SAFETY: no contract beyond the bounds.
+            unsafe { kernel_grad_rows(&du, ci_len, co, co_len, row) };
+        }
+        for co in 0..co_len {
+            for ci in 0..ci_len {
+                let k = &w[(co * ci_len + ci) * 9..][..9];
+                let tile = kernel_tile(k.try_into().unwrap());
+                let dtile: [f32; TAPS] =
+                    std::array::from_fn(|xi| du[(xi * co_len + co) * ci_len + ci]);
+                for xi in 0..TAPS {
+                    assert_eq!(
+                        u[(xi * co_len + co) * ci_len + ci],
+                        tile[xi],
+                        "U {co} {ci} {xi}"
+                    );
+                }
+                assert_eq!(
+                    &dw[(co * ci_len + ci) * 9..][..9],
+                    &kernel_grad_tile(&dtile)
+                );
+            }
+        }
+    }
+
+    #[test]
     fn faster_only_for_unit_stride_3x3_with_enough_work() {
         // (in, out channels), input size, kernel, stride, padding, dilation.
         let g = |(ci, co), size, k, s, p, d| geometry_2d(1, ci, co, size, k, s, p, d);
@@ -600,6 +727,10 @@ mod tests {
         assert!(!forward((128, 128), (32, 32), 3, 1, 2, 2));
         assert!(!forward((128, 128), (32, 32), 5, 1, 2, 1));
         assert!(!forward((128, 1), (32, 32), 3, 1, 1, 1));
+        // 512 output positions and more (16 x 32, padding 1), not fewer.
+        assert!(forward((512, 512), (16, 32), 3, 1, 1, 1));
+        assert!(grad((512, 512), (16, 32), 3, 1, 1, 1));
+        assert!(!forward((512, 512), (16, 30), 3, 1, 1, 1));
         assert!(!forward((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!grad((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!measured_faster(&geometry_3d()));

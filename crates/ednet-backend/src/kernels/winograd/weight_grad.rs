@@ -6,8 +6,8 @@ use rayon::prelude::*;
 use super::super::weight_grad::ConvGeometry;
 use super::chunks::{CHUNK, WIDTH, multiversioned, output_grad_chunk, store};
 use super::{
-    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges,
-    kernel_grad_tile, transform_patches,
+    Block, PRODUCT_FLOATS, SMALL_PLANE_TILES, SharedPtr, TAPS, Tiling, blocks, chunks,
+    for_tile_ranges, kernel_grad_rows, transform_patches,
 };
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
@@ -18,7 +18,10 @@ pub fn conv3x3_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> 
     let channels = g.in_channels.max(g.out_channels);
     // The products' depth is the block's tiles: wider blocks than the forward's, so that
     // each pass over the accumulator does more work.
-    let per_block = (4 * PRODUCT_FLOATS / channels).clamp(64, 1024);
+    let per_block = match Tiling::of(g).per_item {
+        few if few <= SMALL_PLANE_TILES => few,
+        _ => (4 * PRODUCT_FLOATS / channels).clamp(64, 1024),
+    };
     weight_grad_blocked(g, x, dy, per_block)
 }
 
@@ -90,11 +93,8 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     dw.par_chunks_mut(ci_len * 9)
         .enumerate()
         .for_each(|(co, row)| {
-            for (ci, taps) in row.chunks_exact_mut(9).enumerate() {
-                let tile: [f32; TAPS] =
-                    std::array::from_fn(|xi| du[(xi * co_len + co) * ci_len + ci]);
-                taps.copy_from_slice(&kernel_grad_tile(&tile));
-            }
+            // SAFETY: no contract beyond the slices' bounds.
+            unsafe { kernel_grad_rows(du, ci_len, co, co_len, row) };
         });
     dw
 }
