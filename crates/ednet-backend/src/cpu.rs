@@ -64,6 +64,22 @@ pub fn configure_cpu_threads(threads: usize) -> Result<(), rayon::ThreadPoolBuil
         .build_global()
 }
 
+/// Runs `f` on a worker thread of the global thread pool while the caller waits. The parallel
+/// operations inside `f` then share their work with the other workers directly; called from
+/// a thread outside the pool, each of them instead wakes the pool and puts the caller to sleep
+/// until it is done (thousands of such round trips per training step).
+/// Inside [`crate::kernels::with_burn_ops`], `f` runs inside it too.
+pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    let burn_ops = crate::kernels::burn_ops_only();
+    rayon::scope(|_| {
+        if burn_ops {
+            crate::kernels::with_burn_ops(f)
+        } else {
+            f()
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -91,5 +107,17 @@ mod tests {
         .unwrap();
         assert_eq!(result.0, 1.0e-39);
         assert_eq!(result.1, 0.0);
+    }
+
+    #[test]
+    fn on_worker_runs_on_the_pool_and_keeps_the_burn_ops_setting() {
+        assert_eq!(rayon::current_thread_index(), None);
+        assert!(on_worker(|| rayon::current_thread_index().is_some()));
+        assert!(!on_worker(crate::kernels::burn_ops_only));
+        assert!(crate::kernels::with_burn_ops(|| on_worker(
+            crate::kernels::burn_ops_only
+        )));
+        // Nested calls run where they are.
+        assert_eq!(on_worker(|| on_worker(|| 7)), 7);
     }
 }

@@ -160,42 +160,49 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     let mut times = Vec::new();
     for run in 0..c.warmup + c.runs {
         let start = Instant::now();
-        if kind == Kind::TrainStep {
-            let (next, loss) = train_step(
-                model,
-                &mut optimizer,
-                &batch,
-                SCENEFLOW_WEIGHTS,
-                192.0,
-                1e-4,
-                &device,
-            );
-            model = next;
-            loss.context("training step")?;
-            // Read one parameter back so that lazy backends finish the update.
-            let _ = model.conv1.conv.weight.val().sum().into_scalar::<f32>();
-        } else if backward {
-            let out = model.forward_multiscale(left.clone(), right.clone());
-            let loss = out.full.mean() * 1.0
-                + out.half.mean() * 0.8
-                + out.quarter.mean() * 0.8
-                + out.eighth.mean() * 0.6;
-            let grads = loss.backward();
-            // Read one gradient back so that lazy backends finish the work.
-            let g = model
-                .conv1
-                .conv
-                .weight
-                .val()
-                .grad(&grads)
-                .context("no gradient")?;
-            let _ = g.sum().into_scalar::<f32>();
-        } else {
-            let _ = model
-                .forward(left.clone(), right.clone())
-                .sum()
-                .into_scalar::<f32>();
-        }
+        // On a worker of the pool, as the training and inference binaries run their steps.
+        let (optimizer, left, right, batch, device) =
+            (&mut optimizer, &left, &right, &batch, &device);
+        model = ednet_backend::cpu::on_worker(move || -> Result<EdNet> {
+            let mut model = model;
+            if kind == Kind::TrainStep {
+                let (next, loss) = train_step(
+                    model,
+                    optimizer,
+                    batch,
+                    SCENEFLOW_WEIGHTS,
+                    192.0,
+                    1e-4,
+                    device,
+                );
+                model = next;
+                loss.context("training step")?;
+                // Read one parameter back so that lazy backends finish the update.
+                let _ = model.conv1.conv.weight.val().sum().into_scalar::<f32>();
+            } else if backward {
+                let out = model.forward_multiscale(left.clone(), right.clone());
+                let loss = out.full.mean() * 1.0
+                    + out.half.mean() * 0.8
+                    + out.quarter.mean() * 0.8
+                    + out.eighth.mean() * 0.6;
+                let grads = loss.backward();
+                // Read one gradient back so that lazy backends finish the work.
+                let g = model
+                    .conv1
+                    .conv
+                    .weight
+                    .val()
+                    .grad(&grads)
+                    .context("no gradient")?;
+                let _ = g.sum().into_scalar::<f32>();
+            } else {
+                let _ = model
+                    .forward(left.clone(), right.clone())
+                    .sum()
+                    .into_scalar::<f32>();
+            }
+            Ok(model)
+        })?;
         // GPU backends run asynchronously: wait for the device before reading the clock.
         device
             .sync()

@@ -74,7 +74,9 @@ pub fn predict_pair(
     }
     let (l, pad) = prepare_view(left, device);
     let (r, _) = prepare_view(right, device);
-    Ok(crop_prediction(model.forward(l, r), pad))
+    // On a worker of the CPU pool, so that its parallel kernels share work directly.
+    let prediction = ednet_backend::cpu::on_worker(|| model.forward(l, r));
+    Ok(crop_prediction(prediction, pad))
 }
 
 #[cfg(test)]

@@ -398,16 +398,16 @@ impl Run {
                 .expect("the model is in place between steps");
             // A GPU that runs out of memory or is lost panics inside Burn: turn that into an
             // error naming the backend, the size and what to try (latest is intact).
+            // On a worker of the CPU pool, so that its parallel kernels share work directly.
+            let (optimizer, devices) = (&mut self.optimizer, &self.devices);
+            let (weights, max_disp) = (
+                self.config.train.loss_weights,
+                self.config.model.max_disp as f32,
+            );
             let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                train_step_parallel(
-                    model,
-                    &mut self.optimizer,
-                    &batch,
-                    self.config.train.loss_weights,
-                    self.config.model.max_disp as f32,
-                    lr,
-                    &self.devices,
-                )
+                ednet_backend::cpu::on_worker(|| {
+                    train_step_parallel(model, optimizer, &batch, weights, max_disp, lr, devices)
+                })
             }));
             let (next, loss) = match step {
                 Ok(outcome) => outcome,
