@@ -86,60 +86,29 @@ unsafe fn tile_product(
     // output; `w` is Co x columns row-major; `cols` holds columns rows of
     // `positions` values `cols_stride` apart.
     unsafe {
-        if g.out_channels < NARROW_OUTPUT {
-            // The transposed product `y^T (positions x Co) = cols^T · w^T`: the positions fill
-            // the matrix product's register block, which few output channels leave half
-            // empty.
-            gemm::gemm(
-                positions,
-                g.out_channels,
-                columns,
-                out.0.add(offset),
-                out_len as isize,
-                1,
-                false,
-                cols,
-                cols_stride,
-                1,
-                w.as_ptr(),
-                columns as isize,
-                1,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            );
-        } else {
-            gemm::gemm(
-                g.out_channels,
-                positions,
-                columns,
-                out.0.add(offset),
-                1,
-                out_len as isize,
-                false,
-                w.as_ptr(),
-                1,
-                columns as isize,
-                cols,
-                1,
-                cols_stride,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            );
-        }
+        gemm::gemm(
+            g.out_channels,
+            positions,
+            columns,
+            out.0.add(offset),
+            1,
+            out_len as isize,
+            false,
+            w.as_ptr(),
+            1,
+            columns as isize,
+            cols,
+            1,
+            cols_stride,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
     }
 }
-
-/// Output channels below which a tile's product runs transposed (positions as the matrix
-/// product's rows): its register block holds 64 rows.
-const NARROW_OUTPUT: usize = 64;
 
 #[cfg(test)]
 mod tests {
