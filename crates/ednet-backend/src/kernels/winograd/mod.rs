@@ -58,6 +58,10 @@ const MIN_GRAD_IN_CHANNELS: usize = 256;
 /// Per item, so that a batch computes each item exactly as a batch of one does.
 const MIN_POSITIONS: usize = 512;
 
+/// Fewest output positions per batch item for which the weight gradient measured faster:
+/// 200 (10 x 20: conv4_1, conv5_1 and iconv5 at 0.77-0.88 of im2col), not 50 (5 x 10: 1.8-2.6).
+const MIN_GRAD_POSITIONS: usize = 200;
+
 /// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (32 KB: a
 /// block's transformed inputs and products stay in a core's L2 cache between the transforms
 /// and the products; measured faster than 4x and 8x that).
@@ -68,6 +72,11 @@ const PRODUCT_FLOATS: usize = 1 << 13;
 /// stride and dilation 1, enough channels and positions.
 /// [`super::conv_forward::conv_forward`] dispatches on it.
 pub fn measured_faster(g: &ConvGeometry) -> bool {
+    channels_and_shape_fit(g) && g.output_len() >= MIN_POSITIONS
+}
+
+/// The shape and channel conditions of [`measured_faster`], without its positions.
+fn channels_and_shape_fit(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
         && g.kernel == [1, 3, 3]
@@ -77,14 +86,16 @@ pub fn measured_faster(g: &ConvGeometry) -> bool {
         && g.in_channels >= MIN_CHANNELS
         && g.out_channels >= MIN_CHANNELS
         && g.in_channels * g.out_channels >= MIN_CHANNEL_BALANCE * (g.in_channels + g.out_channels)
-        && g.output_len() >= MIN_POSITIONS
 }
 
 /// Whether this convolution's weight gradient measured faster as F(2 x 2, 3 x 3) than as
-/// im2col: as [`measured_faster`], with at least [`MIN_GRAD_IN_CHANNELS`] input channels.
+/// im2col: the shape and channels of [`measured_faster`], at least [`MIN_GRAD_IN_CHANNELS`]
+/// input channels and [`MIN_GRAD_POSITIONS`] output positions.
 /// [`super::weight_grad::conv_weight_grad`] dispatches on it.
 pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
-    measured_faster(g) && g.in_channels >= MIN_GRAD_IN_CHANNELS
+    channels_and_shape_fit(g)
+        && g.in_channels >= MIN_GRAD_IN_CHANNELS
+        && g.output_len() >= MIN_GRAD_POSITIONS
 }
 
 /// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
@@ -731,6 +742,10 @@ mod tests {
         assert!(forward((512, 512), (16, 32), 3, 1, 1, 1));
         assert!(grad((512, 512), (16, 32), 3, 1, 1, 1));
         assert!(!forward((512, 512), (16, 30), 3, 1, 1, 1));
+        // The weight gradient from 200 positions.
+        assert!(grad((512, 512), (10, 20), 3, 1, 1, 1));
+        assert!(!grad((512, 512), (10, 19), 3, 1, 1, 1));
+        assert!(!forward((512, 512), (10, 20), 3, 1, 1, 1));
         assert!(!forward((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!grad((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!measured_faster(&geometry_3d()));
