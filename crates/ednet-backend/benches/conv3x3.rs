@@ -7,10 +7,11 @@
 //! contains it; `--workspace` builds with the workspace's features, so it reuses the release
 //! build).
 
-use std::time::Instant;
+mod support;
 
 use ednet_backend::kernels::weight_grad::ConvGeometry;
 use ednet_backend::kernels::{conv_forward, weight_grad, winograd};
+use support::{Args, compare, values};
 
 /// A layer: name, input and output channels, and its scale (1 / 2^scale of the input).
 const LAYERS: [(&str, usize, usize, u32); 16] = [
@@ -32,56 +33,9 @@ const LAYERS: [(&str, usize, usize, u32); 16] = [
     ("hourglass c4 (s = 0)", 128, 128, 2),
 ];
 
-fn values(len: usize, seed: usize) -> Vec<f32> {
-    (0..len)
-        .map(|i| (((i + seed) * 2_654_435_761) % 2000) as f32 / 1000.0 - 1.0)
-        .collect()
-}
-
-fn seconds(f: impl FnOnce() -> Vec<f32>) -> f64 {
-    let start = Instant::now();
-    std::hint::black_box(f());
-    start.elapsed().as_secs_f64()
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-/// Median ms of each side and the median ratio with its range, `a` and `b` alternating.
-fn compare(rounds: usize, a: impl Fn() -> Vec<f32>, b: impl Fn() -> Vec<f32>) -> String {
-    let (_, _) = (a(), b()); // warm-up: buffers, pages, caches
-    let (mut ta, mut tb, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
-    for _ in 0..rounds {
-        let (x, y) = (seconds(&a), seconds(&b));
-        ta.push(x);
-        tb.push(y);
-        ratios.push(y / x);
-    }
-    let (lo, hi) = ratios
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(l, h), r| (l.min(*r), h.max(*r)));
-    format!(
-        "{:.1} | {:.1} | {:.2} ({lo:.2}-{hi:.2})",
-        1e3 * median(ta),
-        1e3 * median(tb),
-        median(ratios)
-    )
-}
-
 fn main() {
-    // As the binaries run: freed memory kept for reuse, subnormals flushed, one worker per core.
-    ednet_backend::cpu::configure_cpu_threads(0).expect("thread pool");
-    let (numbers, names): (Vec<String>, Vec<String>) = std::env::args()
-        .skip(1)
-        .partition(|a| a.parse::<usize>().is_ok());
-    let args: Vec<usize> = numbers.iter().filter_map(|a| a.parse().ok()).collect();
-    let rounds = args.first().copied().unwrap_or(5);
-    let (height, width) = match args[..] {
-        [_, h, w, ..] => (h, w),
-        _ => (384, 1280),
-    };
+    let args = Args::from_command_line((384, 1280));
+    let (rounds, height, width) = (args.rounds, args.height, args.width);
     println!(
         "3 x 3 stride-1 layers of EDNet-F at {height} x {width}, batch 1, {} threads, {rounds} rounds",
         rayon::current_num_threads()
@@ -91,7 +45,7 @@ fn main() {
     );
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (name, ci, co, scale) in LAYERS {
-        if !names.is_empty() && !names.iter().any(|n| name.contains(n.as_str())) {
+        if !args.wants(name) {
             continue;
         }
         let (h, w) = (height >> scale, width >> scale);

@@ -7,7 +7,7 @@
 //! rounds, the training size 320 x 640, every map; a NAME keeps the maps whose name contains
 //! it).
 
-use std::time::Instant;
+mod support;
 
 use burn::backend::Flex;
 use burn::backend::ops::ModuleOps;
@@ -16,6 +16,7 @@ use burn::tensor::ops::ConvTransposeOptions;
 use burn_flex::FlexTensor;
 use ednet_backend::kernels::conv_adjoint::conv_adjoint;
 use ednet_backend::kernels::weight_grad::ConvGeometry;
+use support::{Args, compare, values};
 
 /// A map as the adjoint of a stride-2 convolution: name, the convolution's input and output
 /// channels, its kernel size, and the scale of its input (1 / 2^scale of the image).
@@ -39,36 +40,9 @@ const MAPS: [(&str, usize, usize, usize, u32); 17] = [
     ("hourglass conv (input gradient)", 74, 32, 3, 2),
 ];
 
-fn values(len: usize, seed: usize) -> Vec<f32> {
-    (0..len)
-        .map(|i| (((i + seed) * 2_654_435_761) % 2000) as f32 / 1000.0 - 1.0)
-        .collect()
-}
-
-fn seconds<T>(f: impl FnOnce() -> T) -> f64 {
-    let start = Instant::now();
-    std::hint::black_box(f());
-    start.elapsed().as_secs_f64()
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 fn main() {
-    // As the binaries run: freed memory kept for reuse, subnormals flushed, one worker per core.
-    ednet_backend::cpu::configure_cpu_threads(0).expect("thread pool");
-    let (numbers, names): (Vec<String>, Vec<String>) = std::env::args()
-        .skip(1)
-        .filter(|a| a != "--bench")
-        .partition(|a| a.parse::<usize>().is_ok());
-    let args: Vec<usize> = numbers.iter().filter_map(|a| a.parse().ok()).collect();
-    let rounds = args.first().copied().unwrap_or(5);
-    let (height, width) = match args[..] {
-        [_, h, w, ..] => (h, w),
-        _ => (320, 640),
-    };
+    let args = Args::from_command_line((320, 640));
+    let (rounds, height, width) = (args.rounds, args.height, args.width);
     println!(
         "Strided transposed maps of an EDNet-F training step at {height} x {width}, batch 1, {} threads, {rounds} rounds",
         rayon::current_num_threads()
@@ -76,7 +50,7 @@ fn main() {
     println!("| map | Ci <- Co, k @ size | burn-flex ms | ours ms | ratio (range) |");
     println!("| --- | --- | --- | --- | --- |");
     for (name, ci, co, k, scale) in MAPS {
-        if !names.is_empty() && !names.iter().any(|n| name.contains(n.as_str())) {
+        if !args.wants(name) {
             continue;
         }
         let (h, w) = (height >> scale, width >> scale);
@@ -112,22 +86,9 @@ fn main() {
             Flex::conv_transpose2d(x, weight, None, options.clone())
         };
         let ours = || conv_adjoint(&g, &dy, &wt);
-        let (_, _) = (burn_flex(), ours()); // warm-up: buffers, pages, caches
-        let (mut ta, mut tb, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..rounds {
-            let (a, b) = (seconds(burn_flex), seconds(ours));
-            ta.push(a);
-            tb.push(b);
-            ratios.push(b / a);
-        }
-        let (lo, hi) = ratios
-            .iter()
-            .fold((f64::MAX, f64::MIN), |(l, h), r| (l.min(*r), h.max(*r)));
         println!(
-            "| {name} | {ci} <- {co}, {k} x {k} @ {h} x {w} | {:.1} | {:.1} | {:.2} ({lo:.2}-{hi:.2}) |",
-            1e3 * median(ta),
-            1e3 * median(tb),
-            median(ratios)
+            "| {name} | {ci} <- {co}, {k} x {k} @ {h} x {w} | {} |",
+            compare(rounds, burn_flex, ours)
         );
     }
 }

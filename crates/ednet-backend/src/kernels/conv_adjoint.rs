@@ -18,6 +18,7 @@
 
 use rayon::prelude::*;
 
+use super::shared::SharedPtr;
 use super::weight_grad::{ConvGeometry, TILE_FLOATS, with_columns};
 
 /// Whether [`conv_adjoint`] computes this geometry's adjoint: 2-D convolutions (lifted to 3-D
@@ -56,7 +57,7 @@ fn conv_adjoint_tiled(
     let mut dx = vec![0.0f32; g.batch * g.in_channels * g.input_len()];
     let bands = bands(g, tile_floats, min_positions);
     let workers = rayon::current_num_threads().max(1);
-    let out = DxPtr(dx.as_mut_ptr());
+    let out = SharedPtr(dx.as_mut_ptr());
     if bands.len() < 2 * workers {
         with_columns(|cols| {
             for band in &bands {
@@ -123,14 +124,6 @@ fn bands(g: &ConvGeometry, tile_floats: usize, min_positions: usize) -> Vec<Band
     bands
 }
 
-/// The output buffer, shared by bands that add to disjoint parts of it.
-#[derive(Clone, Copy)]
-struct DxPtr(*mut f32);
-
-// SAFETY: only used to write disjoint regions from different threads.
-unsafe impl Send for DxPtr {}
-unsafe impl Sync for DxPtr {}
-
 /// Adds the band's contribution to `dx`: its product `w^T * dy[band]` in `cols`, then each
 /// row of it scattered to the positions it reaches.
 ///
@@ -143,7 +136,7 @@ unsafe fn band_product(
     w: &[f32],
     band: Band,
     cols: &mut Vec<f32>,
-    out: DxPtr,
+    out: SharedPtr,
     parallelism: gemm::Parallelism,
 ) {
     let [_, _, ow] = g.output;
@@ -200,7 +193,7 @@ unsafe fn scatter(
     g: &ConvGeometry,
     band: Band,
     cols: &[f32],
-    out: DxPtr,
+    out: SharedPtr,
     channels: std::ops::Range<usize>,
 ) {
     let [_, ih, iw] = g.input;
@@ -234,7 +227,7 @@ unsafe fn scatter(
                     // `reached`), which the caller lets this band write.
                     let dst = unsafe {
                         std::slice::from_raw_parts_mut(
-                            out.0.add(channel + iy as usize * iw + start as usize),
+                            out.get().add(channel + iy as usize * iw + start as usize),
                             len,
                         )
                     };

@@ -6,6 +6,7 @@
 
 use rayon::prelude::*;
 
+use super::shared::SharedPtr;
 use super::uninit::written_by;
 
 use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
@@ -35,7 +36,7 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     let workers = rayon::current_num_threads().max(1);
     // Not zeroed: the tiles cover every output position, and each product overwrites its part.
     let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
-        let out = OutPtr(y.as_mut_ptr().cast());
+        let out = SharedPtr(y.as_mut_ptr().cast());
         if tiles.len() < 2 * workers {
             with_columns(|cols| {
                 for tile in &tiles {
@@ -56,14 +57,6 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     unsafe { written_by(len, write) }
 }
 
-/// The output buffer, shared by tiles that write disjoint parts of it.
-#[derive(Clone, Copy)]
-struct OutPtr(*mut f32);
-
-// SAFETY: only used to write disjoint regions from different threads.
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-
 /// Writes `w * cols(tile)` into the tile's output positions of every output channel.
 ///
 /// # Safety
@@ -74,7 +67,7 @@ unsafe fn tile_product(
     w: &[f32],
     tile: Tile,
     cols: &mut Vec<f32>,
-    out: OutPtr,
+    out: SharedPtr,
     parallelism: gemm::Parallelism,
 ) {
     let positions = tile.positions();
@@ -90,7 +83,7 @@ unsafe fn tile_product(
             g.out_channels,
             positions,
             columns,
-            out.0.add(offset),
+            out.get().add(offset),
             1,
             out_len as isize,
             false,

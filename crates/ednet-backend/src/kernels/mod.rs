@@ -24,6 +24,7 @@ mod flex_operand;
 #[cfg(feature = "flex")]
 mod flex_pointwise;
 pub mod pointwise;
+mod shared;
 #[cfg(test)]
 mod test_support;
 mod uninit;

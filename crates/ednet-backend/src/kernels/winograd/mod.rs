@@ -31,6 +31,7 @@ mod weight_grad;
 pub use forward::conv3x3;
 pub use weight_grad::conv3x3_weight_grad;
 
+use super::shared::SharedPtr;
 use super::weight_grad::ConvGeometry;
 use chunks::{CHUNK, SPAN, multiversioned, patch_chunk, store};
 
@@ -152,21 +153,6 @@ fn blocks(g: &ConvGeometry, tiling: Tiling, per_block: usize) -> Vec<Block> {
                 })
         })
         .collect()
-}
-
-/// A raw pointer to a buffer shared by tasks that write disjoint parts of it.
-#[derive(Clone, Copy)]
-struct SharedPtr(*mut f32);
-
-// SAFETY: only used to write disjoint parts from different threads.
-unsafe impl Send for SharedPtr {}
-unsafe impl Sync for SharedPtr {}
-
-impl SharedPtr {
-    /// The pointer (a method, so that closures capture the whole `Sync` wrapper).
-    fn get(self) -> *mut f32 {
-        self.0
-    }
 }
 
 /// Tiles per parallel task when one block's transforms are split across workers.
