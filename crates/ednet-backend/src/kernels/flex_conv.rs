@@ -175,7 +175,7 @@ fn conv_nd_forward<const N: usize>(
 }
 
 /// A transposed convolution's forward: a convolution at stride 1, the strided adjoint
-/// ([`conv_adjoint`]) otherwise, Burn's own when grouped.
+/// ([`conv_adjoint`]) otherwise, Burn's own where that does not apply.
 fn transposed_forward(
     x: FlexTensor,
     weight: FlexTensor,
@@ -185,14 +185,11 @@ fn transposed_forward(
     let extra = lift(options.padding_out, 0);
     match adjoint.flipped(kernel_of(&weight), extra) {
         Some(h) => convolve(&x, &swap_and_flip(weight), &h),
-        None if options.groups == 1 => {
+        None => {
             let output = transposed_size(&x.shape(), kernel_of(&weight), &options);
-            match strided_adjoint(&x, &weight, &adjoint, output) {
-                Some(y) => y,
-                None => Flex::conv_transpose2d(x, weight, None, options),
-            }
+            strided_adjoint(&x, &weight, &adjoint, output, options.groups)
+                .unwrap_or_else(|| Flex::conv_transpose2d(x, weight, None, options))
         }
-        None => Flex::conv_transpose2d(x, weight, None, options),
     }
 }
 
@@ -211,12 +208,13 @@ fn transposed_size(x: &Shape, kernel: [usize; 3], options: &ConvTransposeOptions
 /// The adjoint of the strided convolution `h` with kernel `w` (`[out, in, k...]`) applied to
 /// `dy`, shaped like that convolution's input of spatial size `input`: a convolution's input
 /// gradient, or a transposed convolution's forward. `None` where [`conv_adjoint`] does not
-/// apply.
+/// apply, and for grouped convolutions.
 fn strided_adjoint(
     dy: &FlexTensor,
     w: &FlexTensor,
     h: &Hyper,
     input: [usize; 3],
+    groups: usize,
 ) -> Option<FlexTensor> {
     let (dy_shape, w_shape) = (dy.shape(), w.shape());
     let g = ConvGeometry {
@@ -230,7 +228,7 @@ fn strided_adjoint(
         padding: h.padding.map(|p| p.0),
         dilation: h.dilation,
     };
-    if !conv_adjoint::applies(&g) || dy_shape[1] != g.out_channels {
+    if groups != 1 || !conv_adjoint::applies(&g) || dy_shape[1] != g.out_channels {
         return None;
     }
     let (dyc, wc) = (dy.to_contiguous(), w.to_contiguous());
@@ -386,9 +384,7 @@ fn conv_input_grad<const N: usize>(
     if let Some(flipped) = h.flipped(kernel_of(&weight), [0; 3]) {
         return convolve(&grad, &swap_and_flip(weight), &flipped);
     }
-    if options.groups == 1
-        && let Some(dx) = strided_adjoint(&grad, &weight, &h, spatial(&x.shape()))
-    {
+    if let Some(dx) = strided_adjoint(&grad, &weight, &h, spatial(&x.shape()), options.groups) {
         return dx;
     }
     if N == 2 {

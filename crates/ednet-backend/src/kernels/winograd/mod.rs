@@ -102,11 +102,13 @@ pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
 /// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
 /// bounds that keep the matrix products wide enough.
 fn tiles_per_block(g: &ConvGeometry) -> usize {
-    let per_item = Tiling::of(g).per_item;
-    if per_item <= SMALL_PLANE_TILES {
-        return per_item;
-    }
-    (PRODUCT_FLOATS / g.in_channels).clamp(64, 1024)
+    whole_item_block(g).unwrap_or((PRODUCT_FLOATS / g.in_channels).clamp(64, 1024))
+}
+
+/// The tiles of one batch item, where it has at most [`SMALL_PLANE_TILES`]: then one block
+/// holds them all, in the forward pass and the weight gradient alike.
+fn whole_item_block(g: &ConvGeometry) -> Option<usize> {
+    Some(Tiling::of(g).per_item).filter(|&tiles| tiles <= SMALL_PLANE_TILES)
 }
 
 /// Most tiles per batch item for which one block holds them all: the transformed kernels

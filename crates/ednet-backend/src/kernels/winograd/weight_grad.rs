@@ -6,8 +6,8 @@ use rayon::prelude::*;
 use super::super::weight_grad::ConvGeometry;
 use super::chunks::{CHUNK, WIDTH, multiversioned, output_grad_chunk, store};
 use super::{
-    Block, PRODUCT_FLOATS, SMALL_PLANE_TILES, SharedPtr, TAPS, Tiling, blocks, chunks,
-    for_tile_ranges, kernel_grad_rows, transform_patches,
+    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges,
+    kernel_grad_rows, transform_patches, whole_item_block,
 };
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
@@ -18,10 +18,7 @@ pub fn conv3x3_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> 
     let channels = g.in_channels.max(g.out_channels);
     // The products' depth is the block's tiles: wider blocks than the forward's, so that
     // each pass over the accumulator does more work.
-    let per_block = match Tiling::of(g).per_item {
-        few if few <= SMALL_PLANE_TILES => few,
-        _ => (4 * PRODUCT_FLOATS / channels).clamp(64, 1024),
-    };
+    let per_block = whole_item_block(g).unwrap_or((4 * PRODUCT_FLOATS / channels).clamp(64, 1024));
     weight_grad_blocked(g, x, dy, per_block)
 }
 
