@@ -14,10 +14,15 @@ use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
-/// ([`super::winograd::measured_faster`]) run as [`super::winograd::conv3x3`].
+/// ([`super::winograd::measured_faster`]) run as [`super::winograd::conv3x3`], 3-D ones that
+/// unfold each depth slice once ([`super::depth_slices::applies`]) as
+/// [`super::depth_slices::forward`].
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     if super::winograd::measured_faster(geometry) {
         return super::winograd::conv3x3(geometry, x, w);
+    }
+    if super::depth_slices::applies(geometry) {
+        return super::depth_slices::forward(geometry, x, w);
     }
     im2col_forward(geometry, x, w)
 }
@@ -28,7 +33,12 @@ pub fn im2col_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32>
 }
 
 /// [`conv_forward`] with unfolded tiles of at most about `tile_floats` values.
-fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> Vec<f32> {
+pub(super) fn forward_tiled(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    tile_floats: usize,
+) -> Vec<f32> {
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(w.len(), g.weight_len(), "weight size");
     let len = g.batch * g.out_channels * g.output_len();
@@ -37,7 +47,10 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     // Not zeroed: the tiles cover every output position, and each product overwrites its part.
     let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
         let out = SharedPtr(y.as_mut_ptr().cast());
-        if tiles.len() < 2 * workers {
+        if super::few_tiles::applies(g, &tiles) {
+            // SAFETY: `out` is the output of `g`, written only here.
+            unsafe { super::few_tiles::forward(g, x, w, &tiles, out) };
+        } else if tiles.len() < 2 * workers {
             with_columns(|cols| {
                 for tile in &tiles {
                     // SAFETY: one tile at a time writes its own part of `y`.
@@ -106,49 +119,9 @@ unsafe fn tile_product(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, geometry_2d, geometry_3d, values};
-
-    fn naive(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-        let [od, oh, ow] = g.output;
-        let k = g.kernel_len();
-        let mut y = vec![0.0f64; g.batch * g.out_channels * g.output_len()];
-        for n in 0..g.batch {
-            for co in 0..g.out_channels {
-                for (o, out) in y[(n * g.out_channels + co) * g.output_len()..][..g.output_len()]
-                    .iter_mut()
-                    .enumerate()
-                {
-                    let pos = [o / (oh * ow), (o / ow) % oh, o % ow];
-                    debug_assert!(pos[0] < od);
-                    for ci in 0..g.in_channels {
-                        for kk in 0..k {
-                            let kpos = [
-                                kk / (g.kernel[1] * g.kernel[2]),
-                                (kk / g.kernel[2]) % g.kernel[1],
-                                kk % g.kernel[2],
-                            ];
-                            let src: Vec<isize> = (0..3)
-                                .map(|i| {
-                                    (pos[i] * g.stride[i] + kpos[i] * g.dilation[i]) as isize
-                                        - g.padding[i] as isize
-                                })
-                                .collect();
-                            if (0..3).any(|i| src[i] < 0 || src[i] >= g.input[i] as isize) {
-                                continue;
-                            }
-                            let xi = (((n * g.in_channels + ci) * g.input[0] + src[0] as usize)
-                                * g.input[1]
-                                + src[1] as usize)
-                                * g.input[2]
-                                + src[2] as usize;
-                            *out += x[xi] as f64 * w[(co * g.in_channels + ci) * k + kk] as f64;
-                        }
-                    }
-                }
-            }
-        }
-        y.into_iter().map(|v| v as f32).collect()
-    }
+    use crate::kernels::test_support::{
+        assert_matches, geometry_2d, geometry_3d, naive_forward as naive, values,
+    };
 
     fn check(g: ConvGeometry, tile_floats: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 3);

@@ -15,6 +15,8 @@ pub mod adam;
 pub mod conv_adjoint;
 pub mod conv_forward;
 pub mod correlation;
+pub mod depth_slices;
+mod few_tiles;
 #[cfg(feature = "flex")]
 mod flex_conv;
 #[cfg(feature = "flex")]
@@ -25,6 +27,7 @@ mod flex_operand;
 mod flex_pointwise;
 pub mod pointwise;
 mod shared;
+mod short_copy;
 #[cfg(test)]
 mod test_support;
 mod uninit;
@@ -425,6 +428,47 @@ mod tests {
             |x| ours_3d(&conv, x),
             |x| conv.forward(x),
         );
+    }
+
+    #[test]
+    fn depth_sliced_conv3d_matches_burn_forward_and_gradients() {
+        device().seed(5);
+        // 16 -> 16: the forward, the input gradient and the weight gradient all unfold each
+        // depth slice once.
+        let conv = Conv3dConfig::new([16, 16], [3, 3, 3])
+            .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
+            .init(&device());
+        let g = weight_grad::ConvGeometry {
+            batch: 2,
+            in_channels: 16,
+            out_channels: 16,
+            input: [5, 6, 7],
+            output: [5, 6, 7],
+            kernel: [3; 3],
+            stride: [1; 3],
+            padding: [1; 3],
+            dilation: [1; 3],
+        };
+        assert!(depth_slices::applies(&g));
+        let bias = conv.bias.clone().unwrap();
+        compare(
+            input([2, 16, 5, 6, 7]),
+            &conv.weight,
+            &bias,
+            |x| ours_3d(&conv, x),
+            |x| conv.forward(x),
+        );
+    }
+
+    #[test]
+    fn small_maps_split_by_channel_match_burn_forward_and_gradients() {
+        device().seed(6);
+        // 32 -> 64 at 5 x 9: one tile, so the forward and the weight gradient split the
+        // output channels between workers.
+        let conv = Conv2dConfig::new([32, 64], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&device());
+        compare_2d(&conv, input([2, 32, 5, 9]));
     }
 
     #[test]

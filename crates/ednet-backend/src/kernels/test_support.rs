@@ -70,3 +70,97 @@ pub(super) fn geometry_3d() -> ConvGeometry {
         dilation: [1, 1, 1],
     }
 }
+
+/// The convolution by its definition, as nested loops in f64 (any geometry).
+pub(super) fn naive_forward(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
+    let [od, oh, ow] = g.output;
+    let k = g.kernel_len();
+    let mut y = vec![0.0f64; g.batch * g.out_channels * g.output_len()];
+    for n in 0..g.batch {
+        for co in 0..g.out_channels {
+            for (o, out) in y[(n * g.out_channels + co) * g.output_len()..][..g.output_len()]
+                .iter_mut()
+                .enumerate()
+            {
+                let pos = [o / (oh * ow), (o / ow) % oh, o % ow];
+                debug_assert!(pos[0] < od);
+                for ci in 0..g.in_channels {
+                    for kk in 0..k {
+                        let kpos = [
+                            kk / (g.kernel[1] * g.kernel[2]),
+                            (kk / g.kernel[2]) % g.kernel[1],
+                            kk % g.kernel[2],
+                        ];
+                        let src: Vec<isize> = (0..3)
+                            .map(|i| {
+                                (pos[i] * g.stride[i] + kpos[i] * g.dilation[i]) as isize
+                                    - g.padding[i] as isize
+                            })
+                            .collect();
+                        if (0..3).any(|i| src[i] < 0 || src[i] >= g.input[i] as isize) {
+                            continue;
+                        }
+                        let xi = (((n * g.in_channels + ci) * g.input[0] + src[0] as usize)
+                            * g.input[1]
+                            + src[1] as usize)
+                            * g.input[2]
+                            + src[2] as usize;
+                        *out += x[xi] as f64 * w[(co * g.in_channels + ci) * k + kk] as f64;
+                    }
+                }
+            }
+        }
+    }
+    y.into_iter().map(|v| v as f32).collect()
+}
+
+/// The weight gradient by its definition, as nested loops in f64 (any geometry).
+pub(super) fn naive_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
+    let mut dw = vec![0.0f64; g.weight_len()];
+    let k = g.kernel_len();
+    for n in 0..g.batch {
+        for co in 0..g.out_channels {
+            for od in 0..g.output[0] {
+                for oh in 0..g.output[1] {
+                    for ow in 0..g.output[2] {
+                        let o = (((n * g.out_channels + co) * g.output[0] + od) * g.output[1] + oh)
+                            * g.output[2]
+                            + ow;
+                        for ci in 0..g.in_channels {
+                            for a in 0..g.kernel[0] {
+                                for b in 0..g.kernel[1] {
+                                    for c in 0..g.kernel[2] {
+                                        let src = [
+                                            (od * g.stride[0] + a * g.dilation[0]) as isize
+                                                - g.padding[0] as isize,
+                                            (oh * g.stride[1] + b * g.dilation[1]) as isize
+                                                - g.padding[1] as isize,
+                                            (ow * g.stride[2] + c * g.dilation[2]) as isize
+                                                - g.padding[2] as isize,
+                                        ];
+                                        if (0..3)
+                                            .any(|i| src[i] < 0 || src[i] >= g.input[i] as isize)
+                                        {
+                                            continue;
+                                        }
+                                        let xi = (((n * g.in_channels + ci) * g.input[0]
+                                            + src[0] as usize)
+                                            * g.input[1]
+                                            + src[1] as usize)
+                                            * g.input[2]
+                                            + src[2] as usize;
+                                        let wi = (co * g.in_channels + ci) * k
+                                            + (a * g.kernel[1] + b) * g.kernel[2]
+                                            + c;
+                                        dw[wi] += dy[o] as f64 * x[xi] as f64;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    dw.into_iter().map(|v| v as f32).collect()
+}

@@ -135,10 +135,14 @@ pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
 /// (`[batch, out_channels, output...]`), both contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
 /// ([`super::winograd::weight_grad_measured_faster`]) run as
-/// [`super::winograd::conv3x3_weight_grad`].
+/// [`super::winograd::conv3x3_weight_grad`], 3-D ones that unfold each depth slice once
+/// ([`super::depth_slices::applies`]) as [`super::depth_slices::weight_grad`].
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     if super::winograd::weight_grad_measured_faster(geometry) {
         return super::winograd::conv3x3_weight_grad(geometry, x, dy);
+    }
+    if super::depth_slices::applies(geometry) {
+        return super::depth_slices::weight_grad(geometry, x, dy);
     }
     im2col_weight_grad(geometry, x, dy)
 }
@@ -149,7 +153,12 @@ pub fn im2col_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec
 }
 
 /// [`conv_weight_grad`] with unfolded tiles of at most about `tile_floats` values.
-fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize) -> Vec<f32> {
+pub(super) fn weight_grad_tiled(
+    g: &ConvGeometry,
+    x: &[f32],
+    dy: &[f32],
+    tile_floats: usize,
+) -> Vec<f32> {
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(
         dy.len(),
@@ -158,6 +167,9 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
     );
     let tiles = tiles(g, tile_floats);
     let workers = rayon::current_num_threads().max(1);
+    if super::few_tiles::applies(g, &tiles) {
+        return super::few_tiles::weight_grad(g, x, dy, &tiles);
+    }
     if tiles.len() < 2 * workers {
         // Few, large tiles (low resolution, many channels): one accumulator, and the matrix
         // product itself runs on all workers.
@@ -168,9 +180,14 @@ fn weight_grad_tiled(g: &ConvGeometry, x: &[f32], dy: &[f32], tile_floats: usize
         .par_chunks(per_worker)
         .map(|chunk| sum_of_tiles(g, x, dy, chunk, gemm::Parallelism::None))
         .collect();
-    // Summed in chunk order, so that the result does not depend on which worker finished first.
+    sum_in_order(partial, g.weight_len())
+}
+
+/// The partial sums added up in their order (so that the result does not depend on which
+/// worker finished first), each addition in parallel; zeros of `len` when there are none.
+pub(super) fn sum_in_order(partial: Vec<Vec<f32>>, len: usize) -> Vec<f32> {
     let mut partial = partial.into_iter();
-    let mut total = partial.next().unwrap_or_else(|| vec![0.0; g.weight_len()]);
+    let mut total = partial.next().unwrap_or_else(|| vec![0.0; len]);
     for part in partial {
         total
             .par_chunks_mut(SUM_CHUNK)
@@ -306,7 +323,7 @@ pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Ve
                     let dst = &mut cols[row * positions..][..positions];
                     row += 1;
                     if id < 0 || id >= in_d as isize {
-                        dst.fill(0.0);
+                        zero(dst);
                         continue;
                     }
                     let depth_plane = &channel[id as usize * plane..][..plane];
@@ -317,7 +334,7 @@ pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Ve
                         let out = &mut dst[out_start..][..ow.1 - ow.0];
                         out_start += out.len();
                         if ih < 0 || ih >= in_h as isize {
-                            out.fill(0.0);
+                            zero(out);
                             continue;
                         }
                         let src = &depth_plane[ih as usize * in_w..][..in_w];
@@ -359,21 +376,45 @@ fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
         (((len - 1 - offset) as usize) / stride + 1).min(out.len())
     };
     if first >= last {
-        out.fill(0.0);
+        zero(out);
         return;
     }
-    out[..first].fill(0.0);
-    out[last..].fill(0.0);
+    zero(&mut out[..first]);
+    zero(&mut out[last..]);
     let start = (first as isize * stride as isize + offset) as usize;
     let out = &mut out[first..last];
     match stride {
-        1 => out.copy_from_slice(&src[start..start + out.len()]),
+        1 => copy(&src[start..start + out.len()], out),
         2 => every_second(&src[start..], out),
         _ => {
             for (i, value) in out.iter_mut().enumerate() {
                 *value = src[start + i * stride];
             }
         }
+    }
+}
+
+/// Zeros `out` (short runs, as padding mostly is, without a call to `memset`).
+#[inline(always)]
+fn zero(out: &mut [f32]) {
+    if out.len() < 64 {
+        // SAFETY: `out` holds `out.len()` values.
+        unsafe { super::short_copy::zero_short(out.as_mut_ptr(), out.len()) }
+    } else {
+        out.fill(0.0);
+    }
+}
+
+/// Copies `src` into `out`, of the same length (short rows, as those of small feature maps,
+/// without a call to `memcpy`).
+#[inline(always)]
+fn copy(src: &[f32], out: &mut [f32]) {
+    assert_eq!(src.len(), out.len(), "copy lengths");
+    if out.len() < 64 {
+        // SAFETY: both hold `out.len()` values, in different buffers.
+        unsafe { super::short_copy::copy_short(src.as_ptr(), out.as_mut_ptr(), out.len()) }
+    } else {
+        out.copy_from_slice(src);
     }
 }
 
@@ -393,59 +434,9 @@ fn every_second(src: &[f32], out: &mut [f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, geometry_2d, geometry_3d, values};
-
-    /// The definition, as nested loops.
-    fn naive(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-        let mut dw = vec![0.0f64; g.weight_len()];
-        let k = g.kernel_len();
-        for n in 0..g.batch {
-            for co in 0..g.out_channels {
-                for od in 0..g.output[0] {
-                    for oh in 0..g.output[1] {
-                        for ow in 0..g.output[2] {
-                            let o = (((n * g.out_channels + co) * g.output[0] + od) * g.output[1]
-                                + oh)
-                                * g.output[2]
-                                + ow;
-                            for ci in 0..g.in_channels {
-                                for a in 0..g.kernel[0] {
-                                    for b in 0..g.kernel[1] {
-                                        for c in 0..g.kernel[2] {
-                                            let src = [
-                                                (od * g.stride[0] + a * g.dilation[0]) as isize
-                                                    - g.padding[0] as isize,
-                                                (oh * g.stride[1] + b * g.dilation[1]) as isize
-                                                    - g.padding[1] as isize,
-                                                (ow * g.stride[2] + c * g.dilation[2]) as isize
-                                                    - g.padding[2] as isize,
-                                            ];
-                                            if (0..3).any(|i| {
-                                                src[i] < 0 || src[i] >= g.input[i] as isize
-                                            }) {
-                                                continue;
-                                            }
-                                            let xi = (((n * g.in_channels + ci) * g.input[0]
-                                                + src[0] as usize)
-                                                * g.input[1]
-                                                + src[1] as usize)
-                                                * g.input[2]
-                                                + src[2] as usize;
-                                            let wi = (co * g.in_channels + ci) * k
-                                                + (a * g.kernel[1] + b) * g.kernel[2]
-                                                + c;
-                                            dw[wi] += dy[o] as f64 * x[xi] as f64;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        dw.into_iter().map(|v| v as f32).collect()
-    }
+    use crate::kernels::test_support::{
+        assert_matches, geometry_2d, geometry_3d, naive_weight_grad as naive, values,
+    };
 
     fn check(g: ConvGeometry) {
         check_tiled(g, TILE_FLOATS)

@@ -6,6 +6,7 @@
 //! [`super::tests::output_grad_tile`].
 
 use super::TAPS;
+pub(super) use crate::kernels::short_copy::copy_short;
 
 /// Tiles per chunk: one AVX-512 vector of floats, two AVX2 vectors.
 pub(super) const CHUNK: usize = 16;
@@ -61,8 +62,8 @@ macro_rules! multiversioned {
 }
 pub(super) use multiversioned;
 
-/// Copies the first `len` values of `values` to `dst`: a whole array as one fixed-size copy
-/// (inlined vector moves; a copy of a run-time length is a call to `memcpy`).
+/// Copies the first `len` values of `values` to `dst`: a whole array as one fixed-size copy,
+/// a shorter run as [`copy_short`].
 ///
 /// # Safety
 /// `dst` must be valid for `len <= N` writes.
@@ -73,7 +74,7 @@ pub(super) unsafe fn store<const N: usize>(values: &[f32; N], dst: *mut f32, len
         if len == N {
             dst.cast::<[f32; N]>().write_unaligned(*values);
         } else {
-            std::ptr::copy_nonoverlapping(values.as_ptr(), dst, len);
+            copy_short(values.as_ptr(), dst, len);
         }
     }
 }

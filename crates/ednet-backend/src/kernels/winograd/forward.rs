@@ -4,7 +4,7 @@ use rayon::prelude::*;
 
 use super::super::uninit::written_by;
 use super::super::weight_grad::ConvGeometry;
-use super::chunks::{CHUNK, multiversioned, output_chunk, store};
+use super::chunks::{CHUNK, copy_short, multiversioned, output_chunk, store};
 use super::{
     Block, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_rows,
     tiles_per_block, transform_patches,
@@ -39,15 +39,13 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
             out: SharedPtr(y.as_mut_ptr().cast()),
         };
         if blocks.len() >= 2 * workers {
-            // Many blocks: each task runs a share of whole blocks in a workspace of its own
-            // (two shares per worker, for balance).
+            // Many blocks: each runs whole on one worker, taken as workers come free (fixed
+            // shares left a worker idle for up to a share of blocks, 10-20 % of the layer's
+            // time); a workspace per rayon job, reused by the blocks it runs.
             blocks
-                .par_chunks(blocks.len().div_ceil(2 * workers))
-                .for_each(|share| {
-                    let mut ws = Workspace::default();
-                    for block in share {
-                        conv.block(*block, &mut ws, false);
-                    }
+                .par_iter()
+                .for_each_init(Workspace::default, |ws, block| {
+                    conv.block(*block, ws, false)
                 });
         } else {
             // Few blocks: each block's transforms and products run on all workers.
@@ -67,22 +65,24 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
 /// kept per thread would add to the peak memory of every later layer.)
 #[derive(Default)]
 struct Workspace {
-    patches: Vec<f32>,
-    products: Vec<f32>,
+    patches: Vec<std::mem::MaybeUninit<f32>>,
+    products: Vec<std::mem::MaybeUninit<f32>>,
 }
 
 /// The transformed kernels `U[ξ] = (G g Gᵀ)[ξ]` as 16 row-major `Co x Ci` matrices:
 /// `u[(ξ * Co + co) * Ci + ci]`.
 fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
     let (ci_len, co_len) = (g.in_channels, g.out_channels);
-    let mut u = vec![0.0f32; TAPS * ci_len * co_len];
-    // One task per output channel: its row of every U[ξ].
-    let out = SharedPtr(u.as_mut_ptr());
-    (0..co_len).into_par_iter().for_each(|co| {
-        // SAFETY: `u` holds 16 * Co * Ci values, and only task `co` writes row `co`.
-        unsafe { kernel_rows(&w[co * ci_len * 9..][..ci_len * 9], ci_len, co, co_len, out) };
-    });
-    u
+    let write = |u: &mut [std::mem::MaybeUninit<f32>]| {
+        // One task per output channel: its row of every U[ξ].
+        let out = SharedPtr(u.as_mut_ptr().cast());
+        (0..co_len).into_par_iter().for_each(|co| {
+            // SAFETY: `u` holds 16 * Co * Ci values, and only task `co` writes row `co`.
+            unsafe { kernel_rows(&w[co * ci_len * 9..][..ci_len * 9], ci_len, co, co_len, out) };
+        });
+    };
+    // SAFETY: the tasks write row `co` of every U[ξ], for every `co`: all of `u`.
+    unsafe { written_by(TAPS * ci_len * co_len, write) }
 }
 
 /// One convolution's operands and output.
@@ -103,8 +103,8 @@ impl Forward<'_> {
         let nb = block.len;
         grow(&mut ws.patches, TAPS * nb * ci_len);
         grow(&mut ws.products, TAPS * nb * co_len);
-        let patches = SharedPtr(ws.patches.as_mut_ptr());
-        let products = SharedPtr(ws.products.as_mut_ptr());
+        let patches = SharedPtr(ws.patches.as_mut_ptr().cast());
+        let products = SharedPtr(ws.products.as_mut_ptr().cast());
         // SAFETY: each call covers its own tiles of the block's patches.
         let transform_in =
             |j0, j1| unsafe { transform_patches(g, self.tiling, self.x, block, (j0, j1), patches) };
@@ -184,7 +184,7 @@ multiversioned! {
                         output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
                     } else {
                         for (xi, values) in short.iter_mut().enumerate() {
-                            std::ptr::copy_nonoverlapping(at(xi), values.as_mut_ptr(), chunk.len);
+                            copy_short(at(xi), values.as_mut_ptr(), chunk.len);
                         }
                         output_chunk(std::array::from_fn(|xi| &short[xi]))
                     }

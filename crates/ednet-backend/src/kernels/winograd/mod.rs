@@ -31,9 +31,11 @@ mod weight_grad;
 pub use forward::conv3x3;
 pub use weight_grad::conv3x3_weight_grad;
 
+use std::mem::MaybeUninit;
+
 use super::shared::SharedPtr;
 use super::weight_grad::ConvGeometry;
-use chunks::{CHUNK, SPAN, multiversioned, patch_chunk, store};
+use chunks::{CHUNK, SPAN, copy_short, multiversioned, patch_chunk, store};
 
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
@@ -366,12 +368,13 @@ multiversioned! {
                 } else {
                     // Positions in the padding read zeros.
                     for (r, row) in edge.iter_mut().enumerate() {
-                        row.fill(0.0);
+                        *row = [0.0; SPAN];
                         let y = r0 + r as isize;
                         if (0..ih).contains(&y) && first < last {
-                            let at = (y * iw) as usize;
-                            row[(first - c0) as usize..(last - c0) as usize]
-                                .copy_from_slice(&channel[at + first as usize..at + last as usize]);
+                            let src = &channel[(y * iw + first) as usize..(y * iw + last) as usize];
+                            let dst = &mut row[(first - c0) as usize..(last - c0) as usize];
+                            // SAFETY: both slices hold `last - first <= SPAN` values.
+                            unsafe { copy_short(src.as_ptr(), dst.as_mut_ptr(), src.len()) };
                         }
                     }
                     patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
@@ -392,10 +395,11 @@ multiversioned! {
     }
 }
 
-/// Makes `buffer` hold at least `len` values (new ones zero; old ones are overwritten).
-fn grow(buffer: &mut Vec<f32>, len: usize) {
+/// Makes `buffer` hold at least `len` values, not initialised: every value a kernel reads from
+/// it, it has written first.
+fn grow(buffer: &mut Vec<MaybeUninit<f32>>, len: usize) {
     if buffer.len() < len {
-        buffer.resize(len, 0.0);
+        buffer.resize(len, MaybeUninit::uninit());
     }
 }
 

@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::super::weight_grad::ConvGeometry;
-use super::chunks::{CHUNK, WIDTH, multiversioned, output_grad_chunk, store};
+use super::chunks::{CHUNK, WIDTH, copy_short, multiversioned, output_grad_chunk, store};
 use super::{
     Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges,
     kernel_grad_rows, transform_patches, whole_item_block,
@@ -36,56 +36,64 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     let (ci_len, co_len) = (g.in_channels, g.out_channels);
     let tiling = Tiling::of(g);
     let blocks = blocks(g, tiling, per_block);
-    let widest = blocks.iter().map(|b| b.len).max().unwrap_or(0);
-    let mut patches = vec![0.0f32; TAPS * widest * ci_len];
-    let mut grads = vec![0.0f32; TAPS * widest * co_len];
-    // dU[ξ] as row-major Co x Ci matrices: `du[(ξ * Co + co) * Ci + ci]`.
-    let mut du = vec![0.0f32; TAPS * ci_len * co_len];
-    let (patches_at, grads_at) = (
-        SharedPtr(patches.as_mut_ptr()),
-        SharedPtr(grads.as_mut_ptr()),
-    );
-    let du_at = SharedPtr(du.as_mut_ptr());
-    for (b, block) in blocks.iter().enumerate() {
-        let block = *block;
-        let nb = block.len;
-        for_tile_ranges(nb, |j0, j1| {
-            // SAFETY: each call writes its own tiles of the block's patches and gradients.
-            unsafe {
-                transform_patches(g, tiling, x, block, (j0, j1), patches_at);
-                transform_grads(g, tiling, dy, block, (j0, j1), grads_at);
-            }
-        });
-        (0..TAPS).into_par_iter().for_each(|xi| {
-            // SAFETY: ξ's product reads dM[ξ] (row-major Co x nb) and V[ξ] (row-major Ci x nb,
-            // read as its transpose) and writes only dU[ξ], in bounds; the first block
-            // overwrites dU, later ones add to it.
-            unsafe {
-                gemm::gemm(
-                    co_len,
-                    ci_len,
-                    nb,
-                    du_at.get().add(xi * co_len * ci_len),
-                    1,
-                    ci_len as isize,
-                    b > 0,
-                    grads_at.get().add(xi * co_len * nb),
-                    1,
-                    nb as isize,
-                    patches_at.get().add(xi * ci_len * nb),
-                    nb as isize,
-                    1,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                )
-            }
-        });
+    if blocks.is_empty() {
+        return vec![0.0; g.weight_len()];
     }
-    let du = &du;
+    let widest = blocks.iter().map(|b| b.len).max().unwrap_or(0);
+    // Not initialised: each block's transforms write what its products read.
+    let mut patches = Vec::new();
+    let mut grads = Vec::new();
+    super::grow(&mut patches, TAPS * widest * ci_len);
+    super::grow(&mut grads, TAPS * widest * co_len);
+    let (patches_at, grads_at) = (
+        SharedPtr(patches.as_mut_ptr().cast()),
+        SharedPtr(grads.as_mut_ptr().cast()),
+    );
+    // dU[ξ] as row-major Co x Ci matrices: `du[(ξ * Co + co) * Ci + ci]`.
+    let write_du = |du: &mut [std::mem::MaybeUninit<f32>]| {
+        let du_at = SharedPtr(du.as_mut_ptr().cast());
+        for (b, block) in blocks.iter().enumerate() {
+            let block = *block;
+            let nb = block.len;
+            for_tile_ranges(nb, |j0, j1| {
+                // SAFETY: each call writes its own tiles of the block's patches and gradients.
+                unsafe {
+                    transform_patches(g, tiling, x, block, (j0, j1), patches_at);
+                    transform_grads(g, tiling, dy, block, (j0, j1), grads_at);
+                }
+            });
+            (0..TAPS).into_par_iter().for_each(|xi| {
+                // SAFETY: ξ's product reads dM[ξ] (row-major Co x nb) and V[ξ] (row-major Ci x nb,
+                // read as its transpose) and writes only dU[ξ], in bounds; the first block
+                // overwrites dU, later ones add to it.
+                unsafe {
+                    gemm::gemm(
+                        co_len,
+                        ci_len,
+                        nb,
+                        du_at.get().add(xi * co_len * ci_len),
+                        1,
+                        ci_len as isize,
+                        b > 0,
+                        grads_at.get().add(xi * co_len * nb),
+                        1,
+                        nb as isize,
+                        patches_at.get().add(xi * ci_len * nb),
+                        nb as isize,
+                        1,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    )
+                }
+            });
+        }
+    };
+    // SAFETY: the first block's products write every dU[ξ] whole.
+    let du = &unsafe { super::super::uninit::written_by(TAPS * ci_len * co_len, write_du) };
     let mut dw = vec![0.0f32; g.weight_len()];
     dw.par_chunks_mut(ci_len * 9)
         .enumerate()
@@ -133,9 +141,11 @@ multiversioned! {
                     output_grad_chunk(rows, &mut m);
                 } else {
                     for (r, row) in edge.iter_mut().enumerate() {
-                        row.fill(0.0);
+                        *row = [0.0; WIDTH];
                         if r < rows {
-                            row[..cols].copy_from_slice(&item[at + r * ow..][..cols]);
+                            let src = &item[at + r * ow..][..cols];
+                            // SAFETY: both hold `cols <= WIDTH` values.
+                            unsafe { copy_short(src.as_ptr(), row.as_mut_ptr(), cols) };
                         }
                     }
                     output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);

@@ -1,0 +1,67 @@
+//! The squeezed volume's 3-D convolutions, im2col against depth slices unfolded once
+//! (`kernels::depth_slices`), alternating round by round.
+//!
+//! `cargo bench --workspace --bench volume -- [ROUNDS [HEIGHT WIDTH]] [NAME...]`: the layers
+//! at an image of HEIGHT x WIDTH (default 320 x 640, the training crop), batch 1.
+
+mod support;
+
+use ednet_backend::kernels::weight_grad::ConvGeometry;
+use ednet_backend::kernels::{conv_forward, depth_slices, weight_grad};
+use support::{Args, compare, values};
+
+/// Disparity levels of the squeezed volume (at 1/8 resolution).
+const LEVELS: usize = 24;
+
+/// (name, input channels, output channels): the 3 x 3 x 3 layers after the first, which
+/// `kernels::volume_conv` computes without the volume; the last one's input gradient is a
+/// 1 -> 32 convolution.
+const LAYERS: [(&str, usize, usize); 3] = [
+    ("conv3d.block2", 32, 32),
+    ("conv3d.project", 32, 1),
+    ("conv3d.project input gradient", 1, 32),
+];
+
+fn main() {
+    let args = Args::from_command_line((320, 640));
+    let (rounds, height, width) = (args.rounds, args.height, args.width);
+    let (h, w) = (height / 8, width / 8);
+    println!(
+        "3 x 3 x 3 layers of the squeezed volume ({LEVELS} x {h} x {w}) at {height} x {width}, batch 1, {} threads, {rounds} rounds",
+        rayon::current_num_threads()
+    );
+    println!(
+        "| layer | Ci -> Co | forward im2col ms | depth slices ms | ratio (range) | weight grad im2col ms | depth slices ms | ratio (range) |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    for (name, ci, co) in LAYERS {
+        if !args.wants(name) {
+            continue;
+        }
+        let g = ConvGeometry {
+            batch: 1,
+            in_channels: ci,
+            out_channels: co,
+            input: [LEVELS, h, w],
+            output: [LEVELS, h, w],
+            kernel: [3; 3],
+            stride: [1; 3],
+            padding: [1; 3],
+            dilation: [1; 3],
+        };
+        let x = values(ci * g.input.iter().product::<usize>(), 1);
+        let wt = values(g.weight_len(), 2);
+        let dy = values(co * g.output.iter().product::<usize>(), 3);
+        let forward = compare(
+            rounds,
+            || conv_forward::im2col_forward(&g, &x, &wt),
+            || depth_slices::forward(&g, &x, &wt),
+        );
+        let backward = compare(
+            rounds,
+            || weight_grad::im2col_weight_grad(&g, &x, &dy),
+            || depth_slices::weight_grad(&g, &x, &dy),
+        );
+        println!("| {name} | {ci} -> {co} | {forward} | {backward} |");
+    }
+}

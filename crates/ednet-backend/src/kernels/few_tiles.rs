@@ -1,0 +1,270 @@
+//! Convolutions of small feature maps, whose positions make fewer tiles than the workers can
+//! share evenly (`5 x 10` or `10 x 20` maps of 512-1024 channels: one to four tiles, often of
+//! unequal size). Every tile is unfolded once, up front, and the matrix products are split by
+//! output channel as well: each task multiplies one tile by one range of output channels.
+//! The forward tasks write disjoint parts of the output; the weight-gradient tasks own disjoint
+//! rows of the gradient and add the tiles up in order, so no partial sums are needed.
+
+use rayon::prelude::*;
+
+use super::shared::SharedPtr;
+use super::weight_grad::{ConvGeometry, Tile, columns};
+
+/// Tasks per worker to aim for, so that unequal tiles still share out evenly (four tiles of
+/// 64, 64, 64 and 8 positions, a 10 x 20 map's, in two channel ranges each left a worker idle
+/// for a fifth of the layer).
+const TASKS_PER_WORKER: usize = 8;
+
+/// Fewest output channels per task (narrower products run slower per multiply).
+const MIN_CHANNELS_PER_TASK: usize = 32;
+
+/// Tiles per worker below which the tiles alone do not share out evenly.
+const FEW_TILES_PER_WORKER: usize = 4;
+
+/// Whether `tiles` are too few to share out by tile alone and the channels can be split.
+pub(super) fn applies(g: &ConvGeometry, tiles: &[Tile]) -> bool {
+    let workers = rayon::current_num_threads().max(1);
+    workers > 1
+        && tiles.len() < FEW_TILES_PER_WORKER * workers
+        && g.out_channels >= 2 * MIN_CHANNELS_PER_TASK
+}
+
+/// One tile's unfolded columns (`Ci·K` rows of the tile's positions, `stride` apart): in
+/// `buffer`, or in the input itself for a 1 x 1 convolution ([`columns`]).
+struct Unfolded {
+    tile: Tile,
+    _buffer: Vec<f32>,
+    at: *const f32,
+    stride: isize,
+}
+
+// SAFETY: `at` points into `_buffer` (owned, never changed after construction) or into the
+// input slice, which outlives every use; the columns are only read once built.
+unsafe impl Send for Unfolded {}
+unsafe impl Sync for Unfolded {}
+
+/// Every tile unfolded, in parallel.
+fn unfold_all(g: &ConvGeometry, x: &[f32], tiles: &[Tile]) -> Vec<Unfolded> {
+    tiles
+        .par_iter()
+        .map(|tile| {
+            let mut buffer = Vec::new();
+            let (at, stride) = columns(g, x, *tile, &mut buffer);
+            Unfolded {
+                tile: *tile,
+                _buffer: buffer,
+                at,
+                stride,
+            }
+        })
+        .collect()
+}
+
+/// The output channels cut into `parts` ranges of near-equal size.
+fn channel_ranges(channels: usize, parts: usize) -> Vec<(usize, usize)> {
+    let per = channels.div_ceil(parts.max(1));
+    (0..channels)
+        .step_by(per.max(1))
+        .map(|c0| (c0, (c0 + per).min(channels)))
+        .collect()
+}
+
+/// How many channel ranges to cut for `tasks_per_range` tasks per range.
+fn parts(g: &ConvGeometry, tasks_per_range: usize) -> usize {
+    let workers = rayon::current_num_threads().max(1);
+    (TASKS_PER_WORKER * workers)
+        .div_ceil(tasks_per_range.max(1))
+        .min(g.out_channels / MIN_CHANNELS_PER_TASK)
+        .max(1)
+}
+
+/// Writes the forward output of `tiles` (which cover it) into `out`: `w` (`Co x Ci·K`) times
+/// each tile's columns, by tile and channel range.
+///
+/// # Safety
+/// `out` must point to the output buffer of `g` (`[batch, Co, output...]`), which no other
+/// thread writes meanwhile.
+pub(super) unsafe fn forward(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    tiles: &[Tile],
+    out: SharedPtr,
+) {
+    let unfolded = unfold_all(g, x, tiles);
+    let ranges = channel_ranges(g.out_channels, parts(g, tiles.len()));
+    let columns = g.in_channels * g.kernel_len();
+    let out_len = g.output_len();
+    let tasks: Vec<(&Unfolded, (usize, usize))> = unfolded
+        .iter()
+        .flat_map(|u| ranges.iter().map(move |r| (u, *r)))
+        .collect();
+    tasks.par_iter().for_each(|(u, (c0, c1))| {
+        let offset = (u.tile.n * g.out_channels + c0) * out_len + u.tile.first(g);
+        // SAFETY: `out + offset` starts rows c0..c1 of the tile's output positions (`out_len`
+        // apart), written by this task alone; `w + c0 * columns` starts those rows of `w`
+        // (row-major); `u.at` holds `columns` rows of the tile's positions, `u.stride` apart.
+        unsafe {
+            gemm::gemm(
+                c1 - c0,
+                u.tile.positions(),
+                columns,
+                out.get().add(offset),
+                1,
+                out_len as isize,
+                false,
+                w.as_ptr().add(c0 * columns),
+                1,
+                columns as isize,
+                u.at,
+                1,
+                u.stride,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    });
+}
+
+/// The weight gradient (`Co x Ci·K`, row-major) of `tiles` (which cover the output): each
+/// channel range's rows summed over the tiles in order.
+pub(super) fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32], tiles: &[Tile]) -> Vec<f32> {
+    let unfolded = unfold_all(g, x, tiles);
+    let columns = g.in_channels * g.kernel_len();
+    let out_len = g.output_len();
+    let mut dw = vec![0.0f32; g.weight_len()];
+    let per = g.out_channels.div_ceil(parts(g, 1));
+    dw.par_chunks_mut(per * columns)
+        .enumerate()
+        .for_each(|(part, rows)| {
+            let (c0, count) = (part * per, rows.len() / columns);
+            for (i, u) in unfolded.iter().enumerate() {
+                let dy_tile = &dy[(u.tile.n * g.out_channels + c0) * out_len + u.tile.first(g)..];
+                // SAFETY: `rows` is `count x columns` row-major; `dy_tile` holds `count` rows
+                // of the tile's positions `out_len` apart; `u.at` holds `columns` rows of the
+                // tile's positions, `u.stride` apart (read transposed).
+                unsafe {
+                    gemm::gemm(
+                        count,
+                        columns,
+                        u.tile.positions(),
+                        rows.as_mut_ptr(),
+                        1,
+                        columns as isize,
+                        i > 0,
+                        dy_tile.as_ptr(),
+                        1,
+                        out_len as isize,
+                        u.at,
+                        u.stride,
+                        1,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        gemm::Parallelism::None,
+                    );
+                }
+            }
+        });
+    dw
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::conv_forward::forward_tiled;
+    use crate::kernels::test_support::{
+        assert_matches, geometry_2d, naive_forward, naive_weight_grad, values,
+    };
+    use crate::kernels::weight_grad::{TILE_FLOATS, tiles, weight_grad_tiled};
+
+    /// Runs `f` on a pool of three workers (an uneven share for four tiles).
+    fn on_three_workers<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .expect("pool")
+            .install(f)
+    }
+
+    /// Small maps of many channels, with the tile size each is cut by: one tile; four of
+    /// 64, 64, 64 and 8 positions; a 1 x 1 convolution read in place (two batch items); a
+    /// strided one.
+    fn cases() -> Vec<(usize, ConvGeometry)> {
+        vec![
+            (TILE_FLOATS, geometry_2d(1, 40, 96, (5, 10), 3, 1, 1, 1)),
+            (24 * 9 * 64, geometry_2d(1, 24, 70, (10, 20), 3, 1, 1, 1)),
+            (TILE_FLOATS, geometry_2d(2, 16, 64, (6, 7), 1, 1, 0, 1)),
+            (20 * 9 * 64, geometry_2d(1, 20, 65, (12, 18), 3, 2, 1, 1)),
+        ]
+    }
+
+    #[test]
+    fn the_test_tiles_are_as_described() {
+        let sizes = |(tile_floats, g): &(usize, ConvGeometry)| -> Vec<usize> {
+            tiles(g, *tile_floats).iter().map(Tile::positions).collect()
+        };
+        let cases = cases();
+        assert_eq!(sizes(&cases[0]), [50]);
+        assert_eq!(sizes(&cases[1]), [64, 64, 64, 8]);
+        assert_eq!(sizes(&cases[2]), [42, 42]);
+    }
+
+    #[test]
+    fn the_forward_matches_the_definition() {
+        for (tile_floats, g) in cases() {
+            let x = values(g.batch * g.in_channels * g.input_len(), 11);
+            let w = values(g.weight_len(), 12);
+            let y = on_three_workers(|| {
+                let tiles = tiles(&g, tile_floats);
+                assert!(applies(&g, &tiles), "{g:?}: {} tiles", tiles.len());
+                forward_tiled(&g, &x, &w, tile_floats)
+            });
+            assert_matches(&format!("{g:?}"), &y, &naive_forward(&g, &x, &w));
+        }
+    }
+
+    #[test]
+    fn the_weight_gradient_matches_the_definition() {
+        for (tile_floats, g) in cases() {
+            let x = values(g.batch * g.in_channels * g.input_len(), 13);
+            let dy = values(g.batch * g.out_channels * g.output_len(), 14);
+            let dw = on_three_workers(|| {
+                assert!(applies(&g, &tiles(&g, tile_floats)));
+                weight_grad_tiled(&g, &x, &dy, tile_floats)
+            });
+            assert_matches(&format!("{g:?}"), &dw, &naive_weight_grad(&g, &x, &dy));
+        }
+    }
+
+    #[test]
+    fn one_worker_or_few_channels_keep_the_tile_split() {
+        let g = geometry_2d(1, 8, 32, (5, 10), 3, 1, 1, 1);
+        let tiles = tiles(&g, TILE_FLOATS);
+        assert!(!on_three_workers(|| applies(&g, &tiles)), "32 channels");
+        let wide = ConvGeometry {
+            out_channels: 64,
+            ..g
+        };
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        assert!(!one.install(|| applies(&wide, &tiles)), "one worker");
+        assert!(on_three_workers(|| applies(&wide, &tiles)));
+    }
+
+    #[test]
+    fn channel_ranges_cover_every_channel_once() {
+        assert_eq!(channel_ranges(10, 3), [(0, 4), (4, 8), (8, 10)]);
+        assert_eq!(channel_ranges(64, 2), [(0, 32), (32, 64)]);
+        assert_eq!(channel_ranges(5, 1), [(0, 5)]);
+        assert!(channel_ranges(0, 4).is_empty());
+    }
+}
