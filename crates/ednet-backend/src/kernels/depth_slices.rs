@@ -247,15 +247,7 @@ unsafe fn tile_forward(
 /// The weight gradient (`[Co, Ci, kd, kh, kw]`) of a convolution with input `x` and output
 /// gradient `dy`, for a geometry that [`fits`].
 pub fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    weight_grad_tiled(
-        g,
-        x,
-        dy,
-        std::env::var("DS_TILE")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(2 * TILE_FLOATS),
-    )
+    weight_grad_tiled(g, x, dy, TILE_FLOATS)
 }
 
 /// [`weight_grad`] with a ring of unfolded slices of at most about `tile_floats` values.
