@@ -62,7 +62,7 @@ fn conv_adjoint_tiled(
         with_columns(|cols| {
             for band in &bands {
                 // SAFETY: one band at a time.
-                unsafe { band_product(g, dy, w, *band, cols, out, gemm::Parallelism::Rayon(0)) };
+                unsafe { band_product(g, dy, w, *band, cols, out, true) };
             }
         });
     } else {
@@ -72,9 +72,7 @@ fn conv_adjoint_tiled(
                 .filter(|band| band.index % 2 == parity)
                 .for_each(|band| {
                     // SAFETY: bands of one parity reach disjoint rows of `dx` ([`bands`]).
-                    with_columns(|cols| unsafe {
-                        band_product(g, dy, w, *band, cols, out, gemm::Parallelism::None)
-                    });
+                    with_columns(|cols| unsafe { band_product(g, dy, w, *band, cols, out, false) });
                 });
         }
     }
@@ -125,7 +123,9 @@ fn bands(g: &ConvGeometry, tile_floats: usize, min_positions: usize) -> Vec<Band
 }
 
 /// Adds the band's contribution to `dx`: its product `w^T * dy[band]` in `cols`, then each
-/// row of it scattered to the positions it reaches.
+/// row of it scattered to the positions it reaches; `by_channel`: split into ranges of input
+/// channels, each multiplied and scattered by one task (all workers on one band), otherwise
+/// on this thread.
 ///
 /// # Safety
 /// `out` must point to the `dx` buffer of `g`, and no other thread may write the `dx` rows this
@@ -137,29 +137,74 @@ unsafe fn band_product(
     band: Band,
     cols: &mut Vec<f32>,
     out: SharedPtr,
-    parallelism: gemm::Parallelism,
+    by_channel: bool,
+) {
+    let positions = (band.rows.1 - band.rows.0) * g.output[2];
+    let rows_per_channel = g.kernel_len() * positions;
+    // Every value is written by the product (no read), so a reused buffer needs no clearing.
+    cols.resize(g.in_channels * rows_per_channel, 0.0);
+    if !by_channel {
+        let channels = 0..g.in_channels;
+        channel_product(g, dy, w, band, channels.clone(), cols);
+        // SAFETY: forwarded from the caller.
+        unsafe { scatter(g, band, cols, out, channels) };
+        return;
+    }
+    let workers = rayon::current_num_threads().max(1);
+    let parts = (TASKS_PER_WORKER * workers).min(g.in_channels);
+    let at = SharedPtr(cols.as_mut_ptr());
+    super::few_tiles::channel_ranges(g.in_channels, parts)
+        .into_par_iter()
+        .for_each(|(c0, c1)| {
+            // SAFETY: these channels' rows of the product, which only this task uses.
+            let rows = unsafe {
+                std::slice::from_raw_parts_mut(
+                    at.get().add(c0 * rows_per_channel),
+                    (c1 - c0) * rows_per_channel,
+                )
+            };
+            channel_product(g, dy, w, band, c0..c1, rows);
+            // SAFETY: forwarded from the caller; channels write disjoint parts of `dx`.
+            unsafe { scatter(g, band, rows, out, c0..c1) };
+        });
+}
+
+/// Tasks per worker when one band's channels are shared out (the products of small maps'
+/// layers are few and wide: split finely, they still share out evenly).
+const TASKS_PER_WORKER: usize = 8;
+
+/// The product rows of input channels `channels`: `rows = w^T[channels] * dy[band]`
+/// (`|channels|·K` rows of the band's positions).
+fn channel_product(
+    g: &ConvGeometry,
+    dy: &[f32],
+    w: &[f32],
+    band: Band,
+    channels: std::ops::Range<usize>,
+    rows: &mut [f32],
 ) {
     let [_, _, ow] = g.output;
     let positions = (band.rows.1 - band.rows.0) * ow;
     let columns = g.in_channels * g.kernel_len();
-    // Every value is written by the product (no read), so a reused buffer needs no clearing.
-    cols.resize(columns * positions, 0.0);
+    let first_row = channels.start * g.kernel_len();
+    let row_count = channels.len() * g.kernel_len();
+    assert_eq!(rows.len(), row_count * positions, "product rows");
     let out_len = g.output_len();
     let first = band.depth * g.output[1] * ow + band.rows.0 * ow;
     let dy_band = &dy[band.n * g.out_channels * out_len + first..];
-    // SAFETY: `cols` is `columns` rows of `positions` values; `w` read transposed is
-    // `columns x Co` with column stride `columns`; `dy_band` holds Co rows of `positions`
-    // values `out_len` apart.
+    // SAFETY: `rows` is `row_count` rows of `positions` values; `w` read transposed from row
+    // `first_row` is `row_count x Co` with column stride `columns`; `dy_band` holds Co rows of
+    // `positions` values `out_len` apart.
     unsafe {
         gemm::gemm(
-            columns,
+            row_count,
             positions,
             g.out_channels,
-            cols.as_mut_ptr(),
+            rows.as_mut_ptr(),
             1,
             positions as isize,
             false,
-            w.as_ptr(),
+            w.as_ptr().add(first_row),
             columns as isize,
             1,
             dy_band.as_ptr(),
@@ -170,22 +215,13 @@ unsafe fn band_product(
             false,
             false,
             false,
-            parallelism,
+            gemm::Parallelism::None,
         );
-    }
-    let channels = 0..g.in_channels;
-    match parallelism {
-        // SAFETY: forwarded from the caller; channels write disjoint parts of `dx`.
-        gemm::Parallelism::None => unsafe { scatter(g, band, cols, out, channels) },
-        _ => channels.into_par_iter().for_each(|ci| {
-            // SAFETY: as above.
-            unsafe { scatter(g, band, cols, out, ci..ci + 1) }
-        }),
     }
 }
 
-/// Adds each row `(ci, k)` of the band's product, for the channels `ci` in `channels`, to
-/// the `dx` positions it reaches.
+/// Adds each row `(ci, k)` of the band's product, for the channels `ci` in `channels` (`cols`
+/// holds their rows, from `channels.start`'s), to the `dx` positions it reaches.
 ///
 /// # Safety
 /// As [`band_product`], for these channels.
@@ -204,12 +240,13 @@ unsafe fn scatter(
     let [_, dh, dw] = g.dilation;
     let positions = (band.rows.1 - band.rows.0) * ow;
     let plane = ih * iw;
-    for ci in channels {
+    for ci in channels.clone() {
         let channel = ((band.n * g.in_channels + ci) * g.input[0] + band.depth) * plane;
         for ky in 0..kh {
             for kx in 0..kw {
                 let k = ky * kw + kx;
-                let product = &cols[(ci * g.kernel_len() + k) * positions..][..positions];
+                let row = (ci - channels.start) * g.kernel_len() + k;
+                let product = &cols[row * positions..][..positions];
                 let shift = (kx * dw) as isize - pw as isize;
                 let (lo, hi) = reached(shift, sw, ow, iw);
                 if lo >= hi {

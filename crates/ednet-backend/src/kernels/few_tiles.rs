@@ -60,8 +60,8 @@ fn unfold_all(g: &ConvGeometry, x: &[f32], tiles: &[Tile]) -> Vec<Unfolded> {
         .collect()
 }
 
-/// The output channels cut into `parts` ranges of near-equal size.
-fn channel_ranges(channels: usize, parts: usize) -> Vec<(usize, usize)> {
+/// Channels cut into at most `parts` ranges of near-equal size.
+pub(super) fn channel_ranges(channels: usize, parts: usize) -> Vec<(usize, usize)> {
     let per = channels.div_ceil(parts.max(1));
     (0..channels)
         .step_by(per.max(1))
