@@ -10,16 +10,21 @@ use rayon::prelude::*;
 use super::shared::SharedPtr;
 use super::weight_grad::{ConvGeometry, Tile, columns};
 
-/// Tasks per worker to aim for, so that unequal tiles still share out evenly (four tiles of
-/// 64, 64, 64 and 8 positions, a 10 x 20 map's, in two channel ranges each left a worker idle
-/// for a fifth of the layer).
-const TASKS_PER_WORKER: usize = 8;
+/// Tasks per worker to aim for, so that unequal tiles still share out evenly.
+const TASKS_PER_WORKER: usize = 4;
 
 /// Fewest output channels per task (narrower products run slower per multiply).
 const MIN_CHANNELS_PER_TASK: usize = 32;
 
 /// Tiles per worker below which the tiles alone do not share out evenly.
 const FEW_TILES_PER_WORKER: usize = 4;
+
+/// Whether the weight gradient of `tiles` runs here: as [`applies`], and more than one tile
+/// (a single tile's product measured faster as one parallel product: 1024 -> 1024 at 5 x 10,
+/// 1.23x the time split by columns).
+pub(super) fn applies_to_weight_grad(g: &ConvGeometry, tiles: &[Tile]) -> bool {
+    tiles.len() > 1 && applies(g, tiles)
+}
 
 /// Whether `tiles` are too few to share out by tile alone and the channels can be split.
 pub(super) fn applies(g: &ConvGeometry, tiles: &[Tile]) -> bool {
@@ -131,35 +136,38 @@ pub(super) unsafe fn forward(
 }
 
 /// The weight gradient (`Co x Ci·K`, row-major) of `tiles` (which cover the output): each
-/// channel range's rows summed over the tiles in order.
+/// range of its columns (unfolded rows `Ci·K`) summed over the tiles in order, so that each
+/// task reads only its own rows of the unfolded tiles.
 pub(super) fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32], tiles: &[Tile]) -> Vec<f32> {
     let unfolded = unfold_all(g, x, tiles);
     let columns = g.in_channels * g.kernel_len();
     let out_len = g.output_len();
+    let workers = rayon::current_num_threads().max(1);
+    let parts = (TASKS_PER_WORKER * workers).min(columns.div_ceil(MIN_COLUMNS_PER_TASK));
     let mut dw = vec![0.0f32; g.weight_len()];
-    let per = g.out_channels.div_ceil(parts(g, 1));
-    dw.par_chunks_mut(per * columns)
-        .enumerate()
-        .for_each(|(part, rows)| {
-            let (c0, count) = (part * per, rows.len() / columns);
+    let at = SharedPtr(dw.as_mut_ptr());
+    channel_ranges(columns, parts)
+        .into_par_iter()
+        .for_each(|(c0, c1)| {
             for (i, u) in unfolded.iter().enumerate() {
-                let dy_tile = &dy[(u.tile.n * g.out_channels + c0) * out_len + u.tile.first(g)..];
-                // SAFETY: `rows` is `count x columns` row-major; `dy_tile` holds `count` rows
-                // of the tile's positions `out_len` apart; `u.at` holds `columns` rows of the
-                // tile's positions, `u.stride` apart (read transposed).
+                let dy_tile = &dy[u.tile.n * g.out_channels * out_len + u.tile.first(g)..];
+                // SAFETY: `at + c0` starts columns c0..c1 of every row of `dw` (Co x columns,
+                // row-major), which only this task writes; `dy_tile` holds Co rows of the tile's
+                // positions `out_len` apart; `u.at` holds `columns` rows of the tile's positions,
+                // `u.stride` apart, these rows c0..c1 read transposed.
                 unsafe {
                     gemm::gemm(
-                        count,
-                        columns,
+                        g.out_channels,
+                        c1 - c0,
                         u.tile.positions(),
-                        rows.as_mut_ptr(),
+                        at.get().add(c0),
                         1,
                         columns as isize,
                         i > 0,
                         dy_tile.as_ptr(),
                         1,
                         out_len as isize,
-                        u.at,
+                        u.at.offset(c0 as isize * u.stride),
                         u.stride,
                         1,
                         1.0,
@@ -174,6 +182,9 @@ pub(super) fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32], tiles: &[Tile
         });
     dw
 }
+
+/// Fewest gradient columns per weight-gradient task.
+const MIN_COLUMNS_PER_TASK: usize = 64;
 
 #[cfg(test)]
 mod tests {
@@ -236,7 +247,8 @@ mod tests {
             let x = values(g.batch * g.in_channels * g.input_len(), 13);
             let dy = values(g.batch * g.out_channels * g.output_len(), 14);
             let dw = on_three_workers(|| {
-                assert!(applies(&g, &tiles(&g, tile_floats)));
+                let tiles = tiles(&g, tile_floats);
+                assert_eq!(applies_to_weight_grad(&g, &tiles), tiles.len() > 1, "{g:?}");
                 weight_grad_tiled(&g, &x, &dy, tile_floats)
             });
             assert_matches(&format!("{g:?}"), &dw, &naive_weight_grad(&g, &x, &dy));

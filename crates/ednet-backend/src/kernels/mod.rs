@@ -463,8 +463,8 @@ mod tests {
     #[test]
     fn small_maps_split_by_channel_match_burn_forward_and_gradients() {
         device().seed(6);
-        // 32 -> 64 at 5 x 9: one tile, so the forward and the weight gradient split the
-        // output channels between workers.
+        // 32 -> 64 at 5 x 9, batch 2: two tiles, so the forward splits the output channels
+        // between workers and the weight gradient its columns.
         let conv = Conv2dConfig::new([32, 64], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device());

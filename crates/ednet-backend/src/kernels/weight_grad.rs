@@ -167,7 +167,7 @@ pub(super) fn weight_grad_tiled(
     );
     let tiles = tiles(g, tile_floats);
     let workers = rayon::current_num_threads().max(1);
-    if super::few_tiles::applies(g, &tiles) {
+    if super::few_tiles::applies_to_weight_grad(g, &tiles) {
         return super::few_tiles::weight_grad(g, x, dy, &tiles);
     }
     if tiles.len() < 2 * workers {
