@@ -1,0 +1,75 @@
+//! Times one CPU kernel on one 3 x 3, stride-1 layer shape, for comparing two builds of the
+//! kernels (check out each commit, build this example, alternate the two binaries):
+//!
+//! ```sh
+//! cargo run --release -p ednet-backend --example kernel_time -- KERNEL CI CO H W CALLS
+//! ```
+//!
+//! `KERNEL` is `winograd-forward`, `winograd-weight-grad`, `im2col-forward` or
+//! `im2col-weight-grad` (the latter two are also what small maps run as, split by channel);
+//! prints the mean milliseconds per call after one warm-up call.
+
+use std::time::Instant;
+
+use ednet_backend::kernels::weight_grad::ConvGeometry;
+use ednet_backend::kernels::{conv_forward, weight_grad, winograd};
+
+const USAGE: &str = "usage: kernel_time KERNEL CI CO H W CALLS (KERNEL: winograd-forward, \
+                     winograd-weight-grad, im2col-forward or im2col-weight-grad)";
+
+/// The kernel's name and the five numbers, or what is wrong with the command line.
+fn arguments() -> Result<(String, [usize; 5]), String> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let [kernel, numbers @ ..] = &args[..] else {
+        return Err("no kernel named".into());
+    };
+    let numbers = numbers
+        .iter()
+        .map(|a| a.parse().map_err(|_| format!("{a:?} is not a count")))
+        .collect::<Result<Vec<usize>, _>>()?;
+    let numbers: [usize; 5] = numbers
+        .try_into()
+        .map_err(|n: Vec<usize>| format!("{} numbers, not 5", n.len()))?;
+    Ok((kernel.clone(), numbers))
+}
+
+fn main() {
+    let (kernel, [ci, co, h, w, calls]) = arguments().unwrap_or_else(|error| {
+        eprintln!("kernel_time: {error}\n{USAGE}");
+        std::process::exit(2);
+    });
+    ednet_backend::cpu::configure_cpu_threads(0).expect("thread pool");
+    let g = ConvGeometry {
+        batch: 1,
+        in_channels: ci,
+        out_channels: co,
+        input: [1, h, w],
+        output: [1, h, w],
+        kernel: [1, 3, 3],
+        stride: [1; 3],
+        padding: [0, 1, 1],
+        dilation: [1; 3],
+    };
+    let x: Vec<f32> = (0..ci * h * w).map(|i| (i % 13) as f32 * 0.1).collect();
+    let dy: Vec<f32> = (0..co * h * w).map(|i| (i % 11) as f32 * 0.1).collect();
+    let weights: Vec<f32> = (0..g.weight_len()).map(|i| (i % 7) as f32 * 0.1).collect();
+    let run: Box<dyn Fn() -> Vec<f32>> = match kernel.as_str() {
+        "winograd-forward" => Box::new(|| winograd::conv3x3(&g, &x, &weights)),
+        "winograd-weight-grad" => Box::new(|| winograd::conv3x3_weight_grad(&g, &x, &dy)),
+        "im2col-forward" => Box::new(|| conv_forward::im2col_forward(&g, &x, &weights)),
+        "im2col-weight-grad" => Box::new(|| weight_grad::im2col_weight_grad(&g, &x, &dy)),
+        other => {
+            eprintln!("kernel_time: unknown kernel {other:?}\n{USAGE}");
+            std::process::exit(2);
+        }
+    };
+    std::hint::black_box(run());
+    let start = Instant::now();
+    for _ in 0..calls {
+        std::hint::black_box(run());
+    }
+    println!(
+        "{:.3} ms per call",
+        start.elapsed().as_secs_f64() * 1e3 / calls.max(1) as f64
+    );
+}
