@@ -123,17 +123,19 @@ mod flex {
         let epsilon = s.epsilon * bias_correction_2_sqrt;
         let (decay_1, decay_2) = (1.0 - s.beta_1, 1.0 - s.beta_2);
         let lr = s.lr as f32;
+        let (beta_1, beta_2) = (s.beta_1, s.beta_2);
         p.par_chunks_mut(CHUNK)
             .zip(m.par_chunks_mut(CHUNK))
             .zip(v.par_chunks_mut(CHUNK))
             .zip(g.par_chunks(CHUNK))
-            .for_each(|(((p, m), v), g)| {
-                for i in 0..p.len() {
-                    let grad = g[i];
-                    m[i] = m[i] * s.beta_1 + grad * decay_1;
-                    v[i] = v[i] * s.beta_2 + grad * grad * decay_2;
-                    let step = m[i] * factor / (v[i].sqrt() + epsilon);
-                    p[i] -= step * lr;
+            .for_each(move |(((p, m), v), g)| {
+                // Zipped, with every factor by value: the loop then runs in vector lanes
+                // (indexing four slices and reading `s` through a reference kept it scalar).
+                for (((p, m), v), grad) in p.iter_mut().zip(m).zip(v).zip(g) {
+                    *m = *m * beta_1 + grad * decay_1;
+                    *v = *v * beta_2 + grad * grad * decay_2;
+                    let step = *m * factor / (v.sqrt() + epsilon);
+                    *p -= step * lr;
                 }
             });
     }

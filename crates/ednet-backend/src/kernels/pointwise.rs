@@ -242,11 +242,11 @@ pub fn channel_sums(x: &[f32], p: &Planes) -> Vec<f32> {
 /// `x` where `x >= 0`, `slope * x` where `x < 0` (a ReLU for slope 0), in place; NaN stays
 /// NaN.
 pub fn rectify(x: &mut [f32], slope: f32) {
-    x.par_chunks_mut(TASK_ELEMENTS).for_each(|part| {
+    x.par_chunks_mut(TASK_ELEMENTS).for_each(move |part| {
+        // A select rather than a conditional store, so that the loop runs in vector lanes
+        // without a branch per element (a rectifier's input is negative about half the time).
         for v in part {
-            if *v < 0.0 {
-                *v *= slope;
-            }
+            *v = if *v < 0.0 { *v * slope } else { *v };
         }
     });
 }
@@ -254,10 +254,13 @@ pub fn rectify(x: &mut [f32], slope: f32) {
 /// The input gradient of [`rectify`] from its output `y` (`y > 0` exactly where `x > 0`):
 /// `dy` where `y > 0`, `slope * dy` elsewhere.
 pub fn rectify_backward(y: &[f32], dy: &[f32], slope: f32) -> Vec<f32> {
-    build(y.len(), TASK_ELEMENTS, 1, |index, out| {
+    build(y.len(), TASK_ELEMENTS, 1, move |index, out| {
         let start = index * TASK_ELEMENTS;
-        for ((o, y), dy) in out.iter_mut().zip(&y[start..]).zip(&dy[start..]) {
-            o.write(if *y > 0.0 { *dy } else { dy * slope });
+        let (y, dy) = (&y[start..][..out.len()], &dy[start..][..out.len()]);
+        // `slope` by value in the loop: read through the closure's reference, it was loaded
+        // again for every element and the select became a branch.
+        for ((o, y), dy) in out.iter_mut().zip(y).zip(dy) {
+            o.write(if *y > 0.0 { *dy } else { *dy * slope });
         }
     })
 }
@@ -457,6 +460,12 @@ mod tests {
         rectify(&mut y, 0.25);
         for (o, v) in y.iter().zip(&x) {
             assert_eq!(*o, if *v < 0.0 { v * 0.25 } else { *v });
+        }
+        let dy = values(p.len(), 7);
+        let dx = rectify_backward(&y, &dy, 0.25);
+        assert_eq!(dx.len(), dy.len());
+        for ((d, y), g) in dx.iter().zip(&y).zip(&dy) {
+            assert_eq!(*d, if *y > 0.0 { *g } else { g * 0.25 });
         }
         let scale = [1.0, 2.0, 3.0, 4.0, 5.0];
         let shift = [-1.0, 0.5, 0.0, 2.0, -3.0];
