@@ -50,10 +50,11 @@ const MIN_CHANNELS: usize = 32;
 /// 21, were faster only at 384 x 1280.)
 const MIN_CHANNEL_BALANCE: usize = 25;
 
-/// Fewest input channels for which the weight gradient measured faster at both the training
-/// (320 x 640) and the inference (384 x 1280) size (`cargo bench --bench conv3x3`; with 128
-/// and 192 it was faster at one size and slower at the other).
-const MIN_GRAD_IN_CHANNELS: usize = 256;
+/// Fewest input channels for which the weight gradient measured faster, at the training sizes
+/// 320 x 640 and 256 x 512 (`examples/kernel_time`, Winograd / im2col, median of 7 alternating
+/// rounds, 2026-12-20): 0.71-0.90 for EDNet's 80 -> 256, 128 -> 128 and 128 -> 384 layers;
+/// 1.06 for 64 -> 192 and 1.17 for 64 -> 64, so not 64.
+const MIN_GRAD_IN_CHANNELS: usize = 80;
 
 /// Fewest output positions per batch item for which Winograd measured faster (512 and 800,
 /// conv4_1 at 256 x 512 and 320 x 640, were faster; 200, conv5_1 and iconv5 at 320 x 640,
@@ -720,11 +721,14 @@ mod tests {
         assert!(forward((256, 32), (32, 32), 3, 1, 1, 1));
         assert!(!forward((96, 32), (32, 32), 3, 1, 1, 1));
         assert!(grad((256, 32), (32, 32), 3, 1, 1, 1));
-        assert!(!grad((128, 128), (32, 32), 3, 1, 1, 1));
-        // 32 x 32 channels: balance 16 < 25; 80 input channels: too few for the gradient.
+        assert!(grad((128, 128), (32, 32), 3, 1, 1, 1));
+        // 32 x 32 channels: balance 16 < 25; 64 input channels: too few for the gradient,
+        // 80 enough.
         assert!(!forward((32, 32), (32, 32), 3, 1, 1, 1));
         assert!(forward((80, 256), (32, 32), 3, 1, 1, 1));
-        assert!(!grad((80, 256), (32, 32), 3, 1, 1, 1));
+        assert!(grad((80, 256), (32, 32), 3, 1, 1, 1));
+        assert!(forward((64, 192), (32, 32), 3, 1, 1, 1));
+        assert!(!grad((64, 192), (32, 32), 3, 1, 1, 1));
         assert!(!forward((16, 512), (32, 32), 3, 1, 1, 1));
         assert!(!forward((128, 128), (32, 32), 3, 2, 1, 1));
         assert!(!forward((128, 128), (32, 32), 3, 1, 2, 2));
@@ -739,7 +743,8 @@ mod tests {
         assert!(!grad((512, 512), (10, 19), 3, 1, 1, 1));
         assert!(!forward((512, 512), (10, 20), 3, 1, 1, 1));
         assert!(!forward((128, 128), (16, 16), 3, 1, 1, 1));
-        assert!(!grad((128, 128), (16, 16), 3, 1, 1, 1));
+        assert!(grad((128, 128), (16, 16), 3, 1, 1, 1));
+        assert!(!grad((128, 128), (14, 14), 3, 1, 1, 1));
         assert!(!measured_faster(&geometry_3d()));
         assert!(!weight_grad_measured_faster(&geometry_3d()));
     }
