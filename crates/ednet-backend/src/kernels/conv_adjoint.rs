@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use super::shared::SharedPtr;
+use super::shared::{SharedPtr, multiversioned};
 use super::weight_grad::{ConvGeometry, TILE_FLOATS, with_columns};
 
 /// Whether [`conv_adjoint`] computes this geometry's adjoint: 2-D convolutions (lifted to 3-D
@@ -220,55 +220,58 @@ fn channel_product(
     }
 }
 
-/// Adds each row `(ci, k)` of the band's product, for the channels `ci` in `channels` (`cols`
-/// holds their rows, from `channels.start`'s), to the `dx` positions it reaches.
-///
-/// # Safety
-/// As [`band_product`], for these channels.
-unsafe fn scatter(
-    g: &ConvGeometry,
-    band: Band,
-    cols: &[f32],
-    out: SharedPtr,
-    channels: std::ops::Range<usize>,
-) {
-    let [_, ih, iw] = g.input;
-    let [_, _, ow] = g.output;
-    let [_, kh, kw] = g.kernel;
-    let [_, sh, sw] = g.stride;
-    let [_, ph, pw] = g.padding;
-    let [_, dh, dw] = g.dilation;
-    let positions = (band.rows.1 - band.rows.0) * ow;
-    let plane = ih * iw;
-    for ci in channels.clone() {
-        let channel = ((band.n * g.in_channels + ci) * g.input[0] + band.depth) * plane;
-        for ky in 0..kh {
-            for kx in 0..kw {
-                let k = ky * kw + kx;
-                let row = (ci - channels.start) * g.kernel_len() + k;
-                let product = &cols[row * positions..][..positions];
-                let shift = (kx * dw) as isize - pw as isize;
-                let (lo, hi) = reached(shift, sw, ow, iw);
-                if lo >= hi {
-                    continue;
-                }
-                for oy in band.rows.0..band.rows.1 {
-                    let iy = (oy * sh + ky * dh) as isize - ph as isize;
-                    if iy < 0 || iy >= ih as isize {
+multiversioned! {
+    /// Adds each row `(ci, k)` of the band's product, for the channels `ci` in `channels` (`cols`
+    /// holds their rows, from `channels.start`'s), to the `dx` positions it reaches. Compiled for
+    /// the widest vector unit (a stride-2 row's additions interleave vector lanes).
+    ///
+    /// # Safety
+    /// As [`band_product`], for these channels.
+    unsafe fn scatter(
+        g: &ConvGeometry,
+        band: Band,
+        cols: &[f32],
+        out: SharedPtr,
+        channels: std::ops::Range<usize>,
+    ) / scatter_plain {
+        let [_, ih, iw] = g.input;
+        let [_, _, ow] = g.output;
+        let [_, kh, kw] = g.kernel;
+        let [_, sh, sw] = g.stride;
+        let [_, ph, pw] = g.padding;
+        let [_, dh, dw] = g.dilation;
+        let positions = (band.rows.1 - band.rows.0) * ow;
+        let plane = ih * iw;
+        for ci in channels.clone() {
+            let channel = ((band.n * g.in_channels + ci) * g.input[0] + band.depth) * plane;
+            for ky in 0..kh {
+                for kx in 0..kw {
+                    let k = ky * kw + kx;
+                    let row = (ci - channels.start) * g.kernel_len() + k;
+                    let product = &cols[row * positions..][..positions];
+                    let shift = (kx * dw) as isize - pw as isize;
+                    let (lo, hi) = reached(shift, sw, ow, iw);
+                    if lo >= hi {
                         continue;
                     }
-                    let src = &product[(oy - band.rows.0) * ow..][lo..hi];
-                    let start = (lo * sw) as isize + shift;
-                    let len = (hi - lo - 1) * sw + 1;
-                    // SAFETY: `start .. start + len` lies in row `iy` of this channel (from
-                    // `reached`), which the caller lets this band write.
-                    let dst = unsafe {
-                        std::slice::from_raw_parts_mut(
-                            out.get().add(channel + iy as usize * iw + start as usize),
-                            len,
-                        )
-                    };
-                    add_strided(dst, src, sw);
+                    for oy in band.rows.0..band.rows.1 {
+                        let iy = (oy * sh + ky * dh) as isize - ph as isize;
+                        if iy < 0 || iy >= ih as isize {
+                            continue;
+                        }
+                        let src = &product[(oy - band.rows.0) * ow..][lo..hi];
+                        let start = (lo * sw) as isize + shift;
+                        let len = (hi - lo - 1) * sw + 1;
+                        // SAFETY: `start .. start + len` lies in row `iy` of this channel (from
+                        // `reached`), which the caller lets this band write.
+                        let dst = unsafe {
+                            std::slice::from_raw_parts_mut(
+                                out.get().add(channel + iy as usize * iw + start as usize),
+                                len,
+                            )
+                        };
+                        add_strided(dst, src, sw);
+                    }
                 }
             }
         }
@@ -288,11 +291,12 @@ fn reached(shift: isize, stride: usize, ow: usize, iw: usize) -> (usize, usize) 
     (lo as usize, (hi as usize).max(lo as usize))
 }
 
-/// `dst[i * stride] += src[i]`, with the common strides as constants for the compiler.
+/// `dst[i * stride] += src[i]`, with the common strides as their own loops.
+#[inline(always)]
 fn add_strided(dst: &mut [f32], src: &[f32], stride: usize) {
     match stride {
         1 => dst.iter_mut().zip(src).for_each(|(d, s)| *d += s),
-        2 => add_every::<2>(dst, src),
+        2 => add_every_second(dst, src),
         _ => dst
             .iter_mut()
             .step_by(stride)
@@ -301,11 +305,21 @@ fn add_strided(dst: &mut [f32], src: &[f32], stride: usize) {
     }
 }
 
-fn add_every<const S: usize>(dst: &mut [f32], src: &[f32]) {
-    dst.iter_mut()
-        .step_by(S)
-        .zip(src)
-        .for_each(|(d, s)| *d += s);
+/// `dst[2 * i] += src[i]`, where `dst` holds `2 * src.len() - 1` values: as whole pairs
+/// `[a + s, b + 0.0]`, which the compiler turns into vector shuffles, additions and
+/// full-width stores. (Written back unchanged, `b` is a store the compiler leaves out, and the
+/// stores to every second value become a scatter, one value at a time. Adding `+0.0` changes
+/// nothing but a `-0.0` into `0.0`.)
+#[inline(always)]
+fn add_every_second(dst: &mut [f32], src: &[f32]) {
+    let Some((last, body)) = src.split_last() else {
+        return;
+    };
+    let (pairs, _) = dst.as_chunks_mut::<2>();
+    for (pair, s) in pairs.iter_mut().zip(body) {
+        *pair = [pair[0] + s, pair[1] + 0.0];
+    }
+    dst[2 * body.len()] += last;
 }
 
 #[cfg(test)]
@@ -461,6 +475,23 @@ mod tests {
                         let inside = ix >= 0 && ix < iw as isize;
                         assert_eq!(inside, (lo..hi).contains(&ox), "{shift} {stride} {ox}");
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn strided_additions_match_a_loop() {
+        for stride in 1..4 {
+            for n in 1..40 {
+                let src: Vec<f32> = (0..n).map(|i| i as f32 + 0.5).collect();
+                let len = (n - 1) * stride + 1;
+                let start: Vec<f32> = (0..len).map(|i| -(i as f32)).collect();
+                let mut dst = start.clone();
+                add_strided(&mut dst, &src, stride);
+                for (i, (d, s)) in dst.iter().zip(&start).enumerate() {
+                    let added = if i % stride == 0 { src[i / stride] } else { 0.0 };
+                    assert_eq!(*d, s + added, "stride {stride}, {n} values, index {i}");
                 }
             }
         }

@@ -1,4 +1,5 @@
-//! A raw pointer to an output buffer that parallel tasks write in disjoint parts.
+//! What several kernels share: a raw pointer to an output buffer that parallel tasks write in
+//! disjoint parts, and functions compiled for the widest vector unit the CPU has.
 
 /// A raw pointer to a buffer shared by tasks that write disjoint parts of it: each user says
 /// in a `SAFETY` comment why its tasks' parts are disjoint.
@@ -15,3 +16,48 @@ impl SharedPtr {
         self.0
     }
 }
+
+/// Defines `unsafe fn $name(args)`, which runs `body` compiled for AVX-512 or AVX2 when the CPU
+/// has them (detected at run time), and `unsafe fn $plain(args)`, the body itself (always
+/// inlined, so that each build compiles it with its own instructions).
+macro_rules! multiversioned {
+    (
+        $(#[$meta:meta])*
+        $vis:vis unsafe fn $name:ident($($arg:ident: $ty:ty),* $(,)?) / $plain:ident $body:block
+    ) => {
+        #[doc = concat!("[`", stringify!($name), "`] for any CPU: its body, always inlined.")]
+        ///
+        /// # Safety
+        /// As the multiversioned function's.
+        #[inline(always)]
+        $vis unsafe fn $plain($($arg: $ty),*) $body
+
+        $(#[$meta])*
+        $vis unsafe fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    // SAFETY: the caller's contract, passed on.
+                    unsafe { $plain($($arg),*) }
+                }
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    // SAFETY: the caller's contract, passed on.
+                    unsafe { $plain($($arg),*) }
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F; the rest is the caller's contract.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2; the rest is the caller's contract.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            // SAFETY: the caller's contract, passed on.
+            unsafe { $plain($($arg),*) }
+        }
+    };
+}
+pub(super) use multiversioned;

@@ -13,6 +13,7 @@
 
 use rayon::prelude::*;
 
+use super::shared::multiversioned;
 use super::uninit::written_by;
 
 /// Largest unfolded tile, in floats (256 KB; a tile is at least one output row, up to about
@@ -303,43 +304,61 @@ pub(super) fn columns(
 /// Fills `cols` (resized to `Ci*K` rows of the tile's positions) with the input values each
 /// output position of the tile reads, zeros where the kernel falls into the padding.
 pub(super) fn unfold_tile(g: &ConvGeometry, x: &[f32], tile: Tile, cols: &mut Vec<f32>) {
-    let positions = tile.positions();
-    // Every element is written below, so a reused buffer needs no clearing.
-    cols.resize(g.in_channels * g.kernel_len() * positions, 0.0);
-    let [in_d, in_h, in_w] = g.input;
-    let [kd, kh, kw] = g.kernel;
-    let [sd, sh, sw] = g.stride;
-    let [pd, ph, pw] = g.padding;
-    let [dd, dh, dw] = g.dilation;
-    let out_w = g.output[2];
-    let plane = in_h * in_w;
-    let mut row = 0;
-    for ci in 0..g.in_channels {
-        let channel = &x[(tile.n * g.in_channels + ci) * g.input_len()..][..g.input_len()];
-        for a in 0..kd {
-            let id = (tile.depth * sd + a * dd) as isize - pd as isize;
-            for b in 0..kh {
-                for c in 0..kw {
-                    let dst = &mut cols[row * positions..][..positions];
-                    row += 1;
-                    if id < 0 || id >= in_d as isize {
-                        zero(dst);
-                        continue;
-                    }
-                    let depth_plane = &channel[id as usize * plane..][..plane];
-                    let col_offset = (c * dw) as isize - pw as isize;
-                    let mut out_start = 0;
-                    for (oh, ow) in row_spans(tile.range, out_w) {
-                        let ih = (oh * sh + b * dh) as isize - ph as isize;
-                        let out = &mut dst[out_start..][..ow.1 - ow.0];
-                        out_start += out.len();
-                        if ih < 0 || ih >= in_h as isize {
-                            zero(out);
+    // Every element is written by `unfold_into`, so a reused buffer needs no clearing.
+    cols.resize(g.in_channels * g.kernel_len() * tile.positions(), 0.0);
+    // SAFETY: no contract beyond the slices' bounds, which are checked.
+    unsafe { unfold_into(g, x, tile, cols) }
+}
+
+multiversioned! {
+    /// The copies of [`unfold_tile`] into `cols`, which holds exactly the tile's rows. Compiled
+    /// for the widest vector unit: a strided convolution's rows are deinterleaved and short
+    /// rows moved a vector at a time (the copies took about 4 % of a training step as SSE2).
+    ///
+    /// # Safety
+    /// None beyond the slices' bounds (a multiversioned function is `unsafe`).
+    unsafe fn unfold_into(
+        g: &ConvGeometry,
+        x: &[f32],
+        tile: Tile,
+        cols: &mut [f32],
+    ) / unfold_into_plain {
+        let positions = tile.positions();
+        let [in_d, in_h, in_w] = g.input;
+        let [kd, kh, kw] = g.kernel;
+        let [sd, sh, sw] = g.stride;
+        let [pd, ph, pw] = g.padding;
+        let [dd, dh, dw] = g.dilation;
+        let out_w = g.output[2];
+        let plane = in_h * in_w;
+        let mut row = 0;
+        for ci in 0..g.in_channels {
+            let channel = &x[(tile.n * g.in_channels + ci) * g.input_len()..][..g.input_len()];
+            for a in 0..kd {
+                let id = (tile.depth * sd + a * dd) as isize - pd as isize;
+                for b in 0..kh {
+                    for c in 0..kw {
+                        let dst = &mut cols[row * positions..][..positions];
+                        row += 1;
+                        if id < 0 || id >= in_d as isize {
+                            zero(dst);
                             continue;
                         }
-                        let src = &depth_plane[ih as usize * in_w..][..in_w];
-                        let offset = col_offset + (ow.0 * sw) as isize;
-                        copy_row(src, out, sw, offset);
+                        let depth_plane = &channel[id as usize * plane..][..plane];
+                        let col_offset = (c * dw) as isize - pw as isize;
+                        let mut out_start = 0;
+                        for (oh, ow) in row_spans(tile.range, out_w) {
+                            let ih = (oh * sh + b * dh) as isize - ph as isize;
+                            let out = &mut dst[out_start..][..ow.1 - ow.0];
+                            out_start += out.len();
+                            if ih < 0 || ih >= in_h as isize {
+                                zero(out);
+                                continue;
+                            }
+                            let src = &depth_plane[ih as usize * in_w..][..in_w];
+                            let offset = col_offset + (ow.0 * sw) as isize;
+                            copy_row(src, out, sw, offset);
+                        }
                     }
                 }
             }
@@ -362,6 +381,7 @@ fn row_spans(range: (usize, usize), width: usize) -> impl Iterator<Item = (usize
 }
 
 /// `out[ow] = src[ow * stride + offset]` where that index is inside `src`, 0 elsewhere.
+#[inline(always)]
 fn copy_row(src: &[f32], out: &mut [f32], stride: usize, offset: isize) {
     let len = src.len() as isize;
     // First and one-past-last output index whose source is in range.
@@ -420,6 +440,7 @@ fn copy(src: &[f32], out: &mut [f32]) {
 
 /// `out[i] = src[2 * i]`, as pairs (which the compiler turns into vector shuffles); `src` holds
 /// at least `2 * out.len() - 1` values.
+#[inline(always)]
 fn every_second(src: &[f32], out: &mut [f32]) {
     let Some((last, body)) = out.split_last_mut() else {
         return;

@@ -17,50 +17,7 @@ pub(super) const SPAN: usize = 2 * CHUNK + 2;
 /// Output (or output-gradient) columns of a chunk: two per tile.
 pub(super) const WIDTH: usize = 2 * CHUNK;
 
-/// Defines `unsafe fn $name(args)`, which runs `body` compiled for AVX-512 or AVX2 when the CPU
-/// has them (detected at run time), and `unsafe fn $plain(args)`, the body itself (always
-/// inlined, so that each build compiles it with its own instructions).
-macro_rules! multiversioned {
-    (
-        $(#[$meta:meta])*
-        $vis:vis unsafe fn $name:ident($($arg:ident: $ty:ty),* $(,)?) / $plain:ident $body:block
-    ) => {
-        #[doc = concat!("[`", stringify!($name), "`] for any CPU: its body, always inlined.")]
-        ///
-        /// # Safety
-        /// As the multiversioned function's.
-        #[inline(always)]
-        $vis unsafe fn $plain($($arg: $ty),*) $body
-
-        $(#[$meta])*
-        $vis unsafe fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                unsafe fn avx512($($arg: $ty),*) {
-                    // SAFETY: the caller's contract, passed on.
-                    unsafe { $plain($($arg),*) }
-                }
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2($($arg: $ty),*) {
-                    // SAFETY: the caller's contract, passed on.
-                    unsafe { $plain($($arg),*) }
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F; the rest is the caller's contract.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2; the rest is the caller's contract.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            // SAFETY: the caller's contract, passed on.
-            unsafe { $plain($($arg),*) }
-        }
-    };
-}
-pub(super) use multiversioned;
+pub(super) use crate::kernels::shared::multiversioned;
 
 /// Copies the first `len` values of `values` to `dst`: a whole array as one fixed-size copy,
 /// a shorter run as [`copy_short`].
