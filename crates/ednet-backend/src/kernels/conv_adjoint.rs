@@ -490,7 +490,11 @@ mod tests {
                 let mut dst = start.clone();
                 add_strided(&mut dst, &src, stride);
                 for (i, (d, s)) in dst.iter().zip(&start).enumerate() {
-                    let added = if i % stride == 0 { src[i / stride] } else { 0.0 };
+                    let added = if i % stride == 0 {
+                        src[i / stride]
+                    } else {
+                        0.0
+                    };
                     assert_eq!(*d, s + added, "stride {stride}, {n} values, index {i}");
                 }
             }
