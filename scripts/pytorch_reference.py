@@ -14,6 +14,13 @@ With --block residual it writes a fixture for one residual module (scale 1, 32 f
 channels) instead: OUT/residual_weights.safetensors and OUT/residual_io.safetensors (with
 --res-type normal, the authors' normal module of EDNet-NA: OUT/normal_residual_*.safetensors).
 
+With --block residual-train it loads OUT/residual_weights.safetensors (the residual fixture
+above), runs 4 training-mode forward passes of that module on seeded batches of two 16 x 32
+pairs, and writes OUT/residual_train_steps.safetensors: the inputs of each step (left0,
+right0, up0, feature0, left1, ...) and every BN running statistic after the last step
+(after.<key>). The weights stay as loaded, so the statistics test PyTorch's update rule
+(batch mean, unbiased batch variance, momentum 0.1) applied step after step.
+
 With --keys it writes OUT/pytorch-keys-ednet-<variant>.txt (one "key shape" line per
 state-dict entry, in state-dict order) for every variant and nothing else.
 
@@ -277,7 +284,7 @@ def main():
     ap.add_argument("--height", type=int, default=64)
     ap.add_argument("--width", type=int, default=128)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--block", choices=["network", "residual"], default="network")
+    ap.add_argument("--block", choices=["network", "residual", "residual-train"], default="network")
     ap.add_argument("--res-type", choices=["attention", "normal"], default="attention")
     ap.add_argument("--keys", action="store_true", help="write the state-dict keys of every variant")
     ap.add_argument("--verify-export", action="store_true",
@@ -307,6 +314,26 @@ def main():
     torch.set_num_threads(2)
     gen = torch.Generator().manual_seed(args.seed)
     h, w = args.height, args.width
+    if args.block == "residual-train":
+        from safetensors.torch import load_file
+        m = ResSubmodule(1, 32, attention=True)
+        m.load_state_dict(load_file(os.path.join(args.out, "residual_weights.safetensors")), strict=True)
+        m.train()
+        steps = {}
+        for k in range(4):
+            left = torch.randn(2, 3, 16, 32, generator=gen)
+            right = torch.randn(2, 3, 16, 32, generator=gen)
+            up = 2.0 + 3.0 * torch.rand(2, 1, 8, 16, generator=gen)
+            feature = 0.5 + torch.randn(2, 32, 8, 16, generator=gen)
+            with torch.no_grad():
+                m(left, right, up, feature)
+            steps.update({f"left{k}": left, f"right{k}": right, f"up{k}": up, f"feature{k}": feature})
+        for name, b in m.named_buffers():
+            if name.endswith("running_mean") or name.endswith("running_var"):
+                steps["after." + name] = b.contiguous()
+        save_file(steps, os.path.join(args.out, "residual_train_steps.safetensors"))
+        print("residual training-step fixture written to", args.out)
+        return
     if args.block == "residual":
         normal = args.res_type == "normal"
         m = ResSubmodule(1, 32, attention=not normal).eval()

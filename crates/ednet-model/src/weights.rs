@@ -241,11 +241,24 @@ pub fn load_pytorch_weights(model: EdNet, path: &Path) -> Result<EdNet, WeightsE
 /// path in [`EdNet`] (e.g. `res_submodule_1.`), absent from the file's keys. Strict like
 /// [`load_pytorch_weights`].
 pub fn load_pytorch_module<M: ModuleSnapshot>(
-    mut module: M,
+    module: M,
     path: &Path,
     key_prefix: &str,
 ) -> Result<M, WeightsError> {
     let file = read_tensors(path)?;
+    // Collecting and replacing lazily initialised parameters draws their initial values from
+    // the process's generator: one thread at a time, so that a network seeded on another
+    // thread meanwhile stays the seed's.
+    ednet_backend::random::exclusive_draws(|| apply_tensors(module, file, path, key_prefix))
+}
+
+/// The strict key and shape check of [`load_pytorch_module`], then the tensors applied.
+fn apply_tensors<M: ModuleSnapshot>(
+    mut module: M,
+    file: BTreeMap<String, burn_pack::Tensor>,
+    path: &Path,
+    key_prefix: &str,
+) -> Result<M, WeightsError> {
     let to_file_key = |burn_path: &str| {
         let key = burn_to_pytorch_key(&format!("{key_prefix}{burn_path}"));
         key.strip_prefix(key_prefix).unwrap_or(&key).to_string()

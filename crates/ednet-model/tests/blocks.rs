@@ -1,5 +1,6 @@
 //! Building blocks against naive loop implementations and finite differences.
 
+use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::blocks::batch_norm::BatchNormConfig;
 use ednet_model::blocks::cost_volume::{
@@ -264,14 +265,102 @@ fn batch_norm_normalises_with_batch_statistics_and_tracks_the_unbiased_variance(
     let y = values(bn.forward(x));
     let std = (3.5f32 + 1e-5).sqrt();
     assert_close(&y, &[-2.0 / std, -1.0 / std, 0.0, 3.0 / std], 1e-5);
-    let mean = values(bn.running_mean.value_sync());
-    let var = values(bn.running_var.value_sync());
+    let mean = values(bn.running_mean.value());
+    let var = values(bn.running_var.value());
     assert_close(&mean, &[0.1 * 3.0], 1e-6);
     assert_close(&var, &[0.9 + 0.1 * 14.0 / 3.0], 1e-6);
     // Eval mode (plain device) uses the running statistics.
     let eval = BatchNormConfig::new(1).init(&Device::flex());
     let y = values(eval.forward(tensor4(vec![2.0], [1, 1, 1, 1], &Device::flex())));
     assert_close(&y, &[2.0 / (1.0f32 + 1e-5).sqrt()], 1e-6);
+}
+
+/// Per-channel mean and biased variance of `x` (`[N, C, H, W]`, row-major) in f64.
+fn channel_moments(x: &[f64], [n, c, h, w]: [usize; 4]) -> Vec<(f64, f64)> {
+    (0..c)
+        .map(|ch| {
+            let of_channel =
+                || (0..n).flat_map(move |b| (0..h * w).map(move |i| x[(b * c + ch) * h * w + i]));
+            let count = (n * h * w) as f64;
+            let mean = of_channel().sum::<f64>() / count;
+            let var = of_channel().map(|v| (v - mean).powi(2)).sum::<f64>() / count;
+            (mean, var)
+        })
+        .collect()
+}
+
+/// Training steps of two batch-norm layers in sequence (forward and backward), each step
+/// on a worker of one of two pools in turn, as the training loop's steps land on whichever
+/// worker is free, and no read in between (a read can hide a lost update). The running
+/// statistics afterwards, as a checkpoint reads them, must be PyTorch's rule applied once
+/// per step, `r <- 0.9 r + 0.1 s` with the batch mean and the unbiased batch variance,
+/// computed here in f64 from the definition.
+#[test]
+fn running_statistics_follow_the_closed_form_whichever_thread_runs_each_step() {
+    let pools: Vec<rayon::ThreadPool> = (0..2)
+        .map(|_| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    let device = Device::flex().autodiff();
+    let (first, second) = (
+        BatchNormConfig::new(3).init(&device),
+        BatchNormConfig::new(3).init(&device),
+    );
+    let shape = [2, 3, 4, 5];
+    let per_channel = (shape[0] * shape[2] * shape[3]) as f64;
+    let mut expected = [vec![(0.0f64, 1.0f64); 3], vec![(0.0, 1.0); 3]];
+    let mut rng = Lcg(17);
+    let mut threads = Vec::new();
+    for step in 0..6 {
+        let x: Vec<f32> = rng.vec(120).iter().map(|v| 3.0 * v + step as f32).collect();
+        let (layers, input) = ((&first, &second), x.clone());
+        threads.push(pools[step % 2].install(|| {
+            let y = layers
+                .1
+                .forward(layers.0.forward(tensor4(input, shape, &device)));
+            let _ = y.sum().backward();
+            std::thread::current().id()
+        }));
+        // The definition: the first layer sees x, the second its normalised output.
+        let mut layer_input: Vec<f64> = x.iter().map(|&v| f64::from(v)).collect();
+        for running in &mut expected {
+            let moments = channel_moments(&layer_input, shape);
+            for (r, (mean, var)) in running.iter_mut().zip(&moments) {
+                r.0 = 0.9 * r.0 + 0.1 * mean;
+                r.1 = 0.9 * r.1 + 0.1 * var * per_channel / (per_channel - 1.0);
+            }
+            let hw = shape[2] * shape[3];
+            layer_input = layer_input
+                .iter()
+                .enumerate()
+                .map(|(i, v)| {
+                    let (mean, var) = moments[(i / hw) % shape[1]];
+                    (v - mean) / (var + 1e-5).sqrt()
+                })
+                .collect();
+        }
+    }
+    for (layer, (bn, running)) in [&first, &second].iter().zip(&expected).enumerate() {
+        let means: Vec<f32> = running.iter().map(|r| r.0 as f32).collect();
+        let vars: Vec<f32> = running.iter().map(|r| r.1 as f32).collect();
+        // Read as checkpoints read them: from the evaluation-mode copy.
+        let evaluated = bn.valid();
+        let got_mean = values(evaluated.running_mean.value());
+        let got_var = values(evaluated.running_var.value());
+        for (got, want) in [(&got_mean, &means), (&got_var, &vars)] {
+            for (g, w) in got.iter().zip(want.iter()) {
+                assert!(
+                    (g - w).abs() <= 1e-5 * (1.0 + w.abs()),
+                    "layer {layer}: {got:?} vs {want:?}"
+                );
+            }
+        }
+    }
+    assert_ne!(threads[0], threads[1], "the steps ran on two threads");
 }
 
 #[test]

@@ -1,7 +1,9 @@
 //! Numerical agreement with an independent PyTorch implementation
-//! (`scripts/pytorch_reference.py`), eval mode, same weights and inputs.
+//! (`scripts/pytorch_reference.py`): eval-mode outputs for the same weights and inputs, and
+//! the batch-norm running statistics after training-mode steps.
 //!
-//! The residual-module fixture is committed (`tests/fixtures`). The whole-network fixture
+//! The residual-module fixtures are committed (`tests/fixtures`; the training-step one from
+//! `--block residual-train`). The whole-network fixture
 //! is 290 MB, so it is generated on demand:
 //!
 //! ```sh
@@ -16,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::blocks::residual::{ResidualKind, ResidualSpec};
-use ednet_model::weights::{load_pytorch_module, load_pytorch_weights};
+use ednet_model::weights::{burn_to_pytorch_key, load_pytorch_module, load_pytorch_weights};
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
 fn read_io(path: &Path) -> Vec<(String, Vec<usize>, Vec<f32>)> {
@@ -97,6 +99,79 @@ fn check_residual_module(kind: ResidualKind, prefix: &str) {
     );
     let err = relative_l2(out, get(&io, "residual", &device));
     assert!(err < 1e-5, "{kind:?}: relative L2 error {err}");
+}
+
+/// Four training-mode forward passes of the residual module (8 batch-norm layers), the
+/// steps alternating between two thread pools: every running mean and variance afterwards
+/// is PyTorch's after the same steps.
+#[test]
+fn running_statistics_after_training_steps_agree_with_pytorch() {
+    use burn_store::ModuleSnapshot;
+    let device = Device::flex().autodiff();
+    let module = ResidualSpec {
+        scale: 1,
+        feature_channels: 32,
+        kind: ResidualKind::Attention,
+        error_map: true,
+    }
+    .init(&device);
+    let prefix = "res_submodule_1.";
+    let module = load_pytorch_module(
+        module,
+        &fixtures().join("residual_weights.safetensors"),
+        prefix,
+    )
+    .unwrap();
+    let io = read_io(&fixtures().join("residual_train_steps.safetensors"));
+    let pools: Vec<rayon::ThreadPool> = (0..2)
+        .map(|_| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap()
+        })
+        .collect();
+    for step in 0..4 {
+        pools[step % 2].install(|| {
+            let out = module.forward(
+                get(&io, &format!("left{step}"), &device),
+                get(&io, &format!("right{step}"), &device),
+                get(&io, &format!("up{step}"), &device),
+                get(&io, &format!("feature{step}"), &device),
+            );
+            let _ = out.sum().backward();
+        });
+    }
+    // Read as checkpoints read them: from the evaluation-mode copy.
+    let mut compared = 0;
+    for t in burn::module::Module::valid(&module).collect(None, None, true) {
+        let key = burn_to_pytorch_key(&format!("{prefix}{}", t.name));
+        let key = key.strip_prefix(prefix).unwrap();
+        if !(key.ends_with(".running_mean") || key.ends_with(".running_var")) {
+            continue;
+        }
+        let ours: Vec<f32> = t
+            .to_bytes()
+            .unwrap()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let (_, _, reference) = io
+            .iter()
+            .find(|(n, _, _)| *n == format!("after.{key}"))
+            .unwrap_or_else(|| panic!("no after.{key} in the fixture"));
+        let n = ours.len();
+        let err = relative_l2(
+            Tensor::from_data(TensorData::new(ours, [1, 1, 1, n]), &Device::flex()),
+            Tensor::from_data(
+                TensorData::new(reference.clone(), [1, 1, 1, n]),
+                &Device::flex(),
+            ),
+        );
+        assert!(err < 1e-5, "{key}: relative L2 error {err}");
+        compared += 1;
+    }
+    assert_eq!(compared, 16, "8 layers' means and variances");
 }
 
 #[test]

@@ -33,3 +33,33 @@ fn seeded_networks_are_identical_and_seeds_matter() {
     );
     assert_ne!(first(&a), first(&c));
 }
+
+/// Loading weights into a fresh network draws its lazily initialised parameters from the
+/// process's generator before replacing them; a network seeded on another thread meanwhile
+/// (a second run in the same process) must still be the seed's network.
+#[test]
+fn a_seeded_network_beside_a_loading_thread_is_the_seeds_network() {
+    use ednet_model::weights::{load_weights, pytorch_safetensors_bytes, save_pytorch_safetensors};
+    let device = Device::flex();
+    let config = EdNetConfig::default();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("weights.safetensors");
+    save_pytorch_safetensors(&EdNet::new_seeded(&config, &device, 3), &path).unwrap();
+    let seeded = || pytorch_safetensors_bytes(&EdNet::new_seeded(&config, &device, 7)).unwrap();
+    let expected = seeded();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        scope.spawn(|| {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                load_weights(EdNet::new(&config, &device), &path).unwrap();
+            }
+        });
+        for round in 0..2 {
+            assert!(
+                seeded() == expected,
+                "round {round}: another network than the seed's"
+            );
+        }
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+}

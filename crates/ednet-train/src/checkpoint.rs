@@ -193,9 +193,11 @@ pub fn write(
         let path = tmp.join(OPTIMIZER_FILE);
         let bytes = optimizer
             .into_bytes()
+            .map_err(|e| format!("{e:?}"))
+            .and_then(|bytes| in_name_order(bytes).map_err(|e| e.to_string()))
             .map_err(|e| CheckpointError::Invalid {
                 path: path.clone(),
-                reason: format!("serialising the optimiser state: {e:?}"),
+                reason: format!("serialising the optimiser state: {e}"),
             })?;
         write_file_atomically(&path, &bytes)?;
     }
@@ -204,6 +206,24 @@ pub fn write(
     write_file_atomically(&tmp.join(STATE_FILE), state.as_bytes())?;
     sync_dir(&tmp);
     swap_into_place(root, name, &tmp)
+}
+
+/// A burnpack file's bytes with its tensors in name order. Burn writes an optimiser's
+/// tensors in the iteration order of a hash map, which differs from one optimiser to the
+/// next, so the same state would give other bytes in every run.
+fn in_name_order(bytes: burn_pack::Bytes) -> Result<burn_pack::Bytes, burn_pack::Error> {
+    let reader = burn_pack::Reader::from_bytes(bytes)?;
+    let (scalars, metadata) = (reader.scalars().clone(), reader.metadata().clone());
+    let mut tensors = reader.into_tensors()?;
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut writer = burn_pack::Writer::new(tensors);
+    for (key, value) in &scalars {
+        writer = writer.with_scalar(key, *value);
+    }
+    for (key, value) in &metadata {
+        writer = writer.with_metadata(key, value);
+    }
+    writer.into_bytes()
 }
 
 /// Makes `root/to` a copy of the complete checkpoint `root/from` (hard links where the file

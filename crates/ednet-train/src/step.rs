@@ -148,10 +148,13 @@ pub fn split_ranges(n: usize, parts: usize) -> Vec<std::ops::Range<usize>> {
 /// `devices` (as PyTorch's DataParallel splits it across GPUs) and each part runs forward and
 /// backward on its own replica of `model`, in its own thread. Each part's loss is weighted by
 /// its share of the batch's valid pixels, so the summed loss, and the gradients that
-/// [`MultiGradientsParams`] sums, are those of the whole batch; batch-norm statistics are per
-/// part, as with unsynchronised batch norm in PyTorch. `None` when the batch has no ground
-/// truth. When a part's loss is not finite the summed loss is not either, and no part
-/// runs its backward.
+/// [`MultiGradientsParams`] sums, are those of the whole batch. Batch normalisation uses each
+/// part's own statistics, as unsynchronised batch norm in PyTorch does, and the running
+/// statistics take the first part's update only, as PyTorch's DataParallel keeps those of
+/// its first replica: the first part runs on `model` itself (which lives on `devices[0]`),
+/// the others on replicas with statistics of their own, which are dropped. `None` when the
+/// batch has no ground truth. When a part's loss is not finite the summed loss is not
+/// either, and no part runs its backward.
 pub fn data_parallel_gradients(
     model: &EdNet,
     batch: &Batch,
@@ -169,13 +172,17 @@ pub fn data_parallel_gradients(
     };
     let ranges = split_ranges(batch.len(), devices.len());
     let total: usize = ranges.iter().map(valid).sum();
-    let run_part = |range: &std::ops::Range<usize>, device: &Device| {
+    let run_part = |part: usize, range: &std::ops::Range<usize>, device: &Device| {
         let share = if total == 0 {
             1.0 / ranges.len() as f64
         } else {
             valid(range) as f64 / total as f64
         };
-        let replica = model.clone().fork(device);
+        let replica = if part == 0 {
+            model.clone()
+        } else {
+            model.clone().fork(device)
+        };
         let (value, grads) = loss_and_gradients(
             &replica,
             &sub_batch(batch, range.clone()),
@@ -198,7 +205,8 @@ pub fn data_parallel_gradients(
             let handles: Vec<_> = ranges
                 .iter()
                 .zip(devices)
-                .map(|(range, device)| scope.spawn(|| run_part(range, device)))
+                .enumerate()
+                .map(|(part, (range, device))| scope.spawn(move || run_part(part, range, device)))
                 .collect();
             handles
                 .into_iter()
@@ -209,7 +217,8 @@ pub fn data_parallel_gradients(
         ranges
             .iter()
             .zip(devices)
-            .map(|(range, device)| run_part(range, device))
+            .enumerate()
+            .map(|(part, (range, device))| run_part(part, range, device))
             .collect()
     };
     let value: f64 = parts.iter().map(|p| p.0).sum();

@@ -1,9 +1,12 @@
 //! The `ednet-train` binary under interruption: Ctrl-C (SIGINT) checkpoints and exits with
 //! 130; SIGKILL in the middle of writing a checkpoint loses nothing but the steps after the
-//! last complete one; `--resume` finishes either run with every step logged exactly once.
+//! last complete one; `--resume` finishes either run with every step logged exactly once and
+//! with the validation record and final weights (batch-norm running statistics included) of
+//! a run that was never interrupted.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use ednet_train::checkpoint::{find, read_state};
@@ -12,7 +15,8 @@ fn smoke_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml")
 }
 
-/// One epoch of 4 steps on 64 x 64 crops, a checkpoint after every step, no validation.
+/// One epoch of 4 steps on 64 x 64 crops, a checkpoint after every step, one validation on
+/// one pair at the end.
 fn start(run_dir: &Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_ednet-train"))
         .arg("--config")
@@ -23,7 +27,8 @@ fn start(run_dir: &Path) -> Child {
         .args([
             "--set=train.epochs=1",
             "--set=train.crop=[64, 64]",
-            "--set=validation.every_epochs=0",
+            "--set=validation.every_epochs=1",
+            "--set=validation.max_images=1",
             "--set=validation.at_start=false",
             "--set=checkpoint.every_steps=1",
             "--set=checkpoint.keep_last=0",
@@ -55,6 +60,31 @@ fn step_numbers(run_dir: &Path) -> Vec<u64> {
         .collect()
 }
 
+/// The validation records of a run's `metrics.jsonl` and its latest weights' bytes.
+fn eval_mode_state(run_dir: &Path) -> (Vec<String>, Vec<u8>) {
+    let records = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.contains("\"loss\""))
+        .map(String::from)
+        .collect();
+    let weights = std::fs::read(run_dir.join("checkpoints/latest/model.safetensors")).unwrap();
+    (records, weights)
+}
+
+/// [`eval_mode_state`] of the run of [`start`] left to finish.
+fn uninterrupted() -> &'static (Vec<String>, Vec<u8>) {
+    static STATE: OnceLock<(Vec<String>, Vec<u8>)> = OnceLock::new();
+    STATE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let status = start(dir.path()).wait().unwrap();
+        assert!(status.success(), "the uninterrupted run failed: {status}");
+        let state = eval_mode_state(dir.path());
+        assert_eq!(state.0.len(), 1, "{:?}", state.0);
+        state
+    })
+}
+
 fn resume_to_the_end(run_dir: &Path) {
     let status = Command::new(env!("CARGO_BIN_EXE_ednet-train"))
         .arg("--resume")
@@ -67,6 +97,7 @@ fn resume_to_the_end(run_dir: &Path) {
     assert_eq!(step_numbers(run_dir), [1, 2, 3, 4]);
     let state = read_state(&run_dir.join("checkpoints/latest")).unwrap();
     assert_eq!((state.step, state.epoch_complete), (4, true));
+    assert!(eval_mode_state(run_dir) == *uninterrupted());
 }
 
 #[test]

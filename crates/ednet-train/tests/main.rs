@@ -7,6 +7,7 @@ mod common;
 mod ablation;
 mod cli;
 mod configs;
+mod determinism;
 mod overfit;
 mod parallel;
 mod resume;

@@ -1,5 +1,7 @@
 //! Exact resumption: a run stopped part-way (mid-epoch, or at an epoch end) and resumed
-//! reproduces the per-step losses of an uninterrupted run bit for bit.
+//! reproduces an uninterrupted run bit for bit: its per-step losses, its validation records
+//! (eval mode, so the batch-norm running statistics too) and its final weights and running
+//! statistics.
 
 use std::path::Path;
 
@@ -7,13 +9,15 @@ use ednet_train::checkpoint::{self, read_state};
 use ednet_train::config::TrainConfig;
 use ednet_train::run::{Ending, RunOptions, train};
 
-/// The smoke config, 2 epochs of 4 steps on 64 x 64 crops, no validation.
+/// The smoke config, 2 epochs of 4 steps on 64 x 64 crops, validated on one pair after each
+/// epoch.
 fn config(extra: &[&str]) -> TrainConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
     let mut overrides: Vec<String> = [
         "train.epochs=2",
         "train.crop=[64, 64]",
-        "validation.every_epochs=0",
+        "validation.every_epochs=1",
+        "validation.max_images=1",
         "validation.at_start=false",
         "checkpoint.keep_last=0",
         "checkpoint.every_steps=0",
@@ -41,6 +45,21 @@ fn losses(run_dir: &Path) -> Vec<(u64, u64, u64)> {
         .collect()
 }
 
+/// The validation records of `metrics.jsonl` and the bytes of the latest checkpoint's
+/// weights (running statistics included).
+fn eval_mode_state(run_dir: &Path) -> (Vec<String>, Vec<u8>) {
+    let records = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .filter(|l| !l.contains("\"loss\""))
+        .map(String::from)
+        .collect();
+    let weights = checkpoint::find(&run_dir.join("checkpoints"), "latest")
+        .unwrap()
+        .join(ednet_model::weights::CHECKPOINT_WEIGHTS_FILE);
+    (records, std::fs::read(weights).unwrap())
+}
+
 fn resume(run_dir: &Path, overrides: &[&str]) -> ednet_train::run::RunSummary {
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let config = ednet_train::run::resume_config(run_dir, &overrides).unwrap();
@@ -58,6 +77,8 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
     assert_eq!((summary.steps, summary.ending), (8, Ending::Finished));
     let expected = losses(reference.path());
     assert_eq!(expected.len(), 8);
+    let expected_eval = eval_mode_state(reference.path());
+    assert_eq!(expected_eval.0.len(), 2, "{:?}", expected_eval.0);
 
     // Stopped mid-epoch 2 (after step 6, with a step checkpoint at step 3 before it).
     let mid = tempfile::tempdir().unwrap();
@@ -88,6 +109,7 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
     let second = resume(mid.path(), &["train.max_steps=0"]);
     assert_eq!((second.steps, second.ending), (8, Ending::Finished));
     assert_eq!(losses(mid.path()), expected);
+    assert!(eval_mode_state(mid.path()) == expected_eval);
 
     // Stopped at the end of epoch 1, resumed with more epochs.
     let boundary = tempfile::tempdir().unwrap();
@@ -100,6 +122,7 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
     let resumed = resume(boundary.path(), &["train.epochs=2"]);
     assert_eq!(resumed.steps, 8);
     assert_eq!(losses(boundary.path()), expected);
+    assert!(eval_mode_state(boundary.path()) == expected_eval);
 }
 
 #[test]

@@ -5,10 +5,16 @@
 //! `running_var` with the unbiased one (`momentum` 0.1: `running = 0.9 running + 0.1 batch`),
 //! so that checkpoints imported from PyTorch and trained further behave the same. Its fields
 //! carry PyTorch's names (`weight`, `bias`, `running_mean`, `running_var`).
+//!
+//! Each training-mode forward applies `running = (1 - momentum) running + momentum batch`
+//! once, to the value the previous forward left, whichever thread runs it
+//! ([`RunningStat`]).
 
 use burn::config::Config;
-use burn::module::{Flag, Module, Param, RunningState};
+use burn::module::{Flag, Module, Param};
 use burn::tensor::{Device, Tensor};
+
+use super::running_stat::RunningStat;
 
 /// Configuration of a [`BatchNorm`].
 #[derive(Config, Debug)]
@@ -31,9 +37,9 @@ pub struct BatchNorm {
     /// Shift (PyTorch `bias`, Burn's `beta`).
     pub bias: Param<Tensor<1>>,
     /// Running mean of the batch means.
-    pub running_mean: RunningState<Tensor<1>>,
+    pub running_mean: RunningStat,
     /// Running mean of the unbiased batch variances.
-    pub running_var: RunningState<Tensor<1>>,
+    pub running_var: RunningStat,
     /// Whether the layer uses batch statistics on an autodiff device (off after `valid()`).
     pub training: Param<Flag>,
     /// Momentum of the running averages.
@@ -49,8 +55,8 @@ impl BatchNormConfig {
         BatchNorm {
             weight: Param::from_tensor(Tensor::ones([n], device)),
             bias: Param::from_tensor(Tensor::zeros([n], device)),
-            running_mean: RunningState::new(Tensor::zeros([n], device)),
-            running_var: RunningState::new(Tensor::ones([n], device)),
+            running_mean: RunningStat::new(Tensor::zeros([n], device)),
+            running_var: RunningStat::new(Tensor::ones([n], device)),
             training: Param::from_bool(true),
             momentum: self.momentum,
             epsilon: self.epsilon,
@@ -87,16 +93,16 @@ impl BatchNorm {
             1.0
         };
         let m = self.momentum;
-        let mean = self.running_mean.value_sync().to_device(&device);
-        let var = self.running_var.value_sync().to_device(&device);
-        let mean = mean
-            .mul_scalar(1.0 - m)
-            .add(result.mean.detach().mul_scalar(m));
-        let var = var
-            .mul_scalar(1.0 - m)
-            .add(result.variance.detach().mul_scalar(m * unbiased));
-        self.running_mean.update(mean.detach());
-        self.running_var.update(var.detach());
+        let blend = |running: Tensor<1>, batch: Tensor<1>| {
+            running
+                .to_device(&device)
+                .mul_scalar(1.0 - m)
+                .add(batch.detach().mul_scalar(m))
+                .detach()
+        };
+        self.running_mean.update(|r| blend(r, result.mean));
+        self.running_var
+            .update(|r| blend(r, result.variance.mul_scalar(unbiased)));
         result.output
     }
 }

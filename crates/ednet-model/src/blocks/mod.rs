@@ -9,4 +9,5 @@ pub mod init;
 pub mod layers;
 pub mod res_block;
 pub mod residual;
+pub mod running_stat;
 pub mod warp;
