@@ -117,7 +117,7 @@ mod tests {
     use super::*;
 
     fn values(stat: &RunningStat) -> Vec<f32> {
-        stat.value().into_data().to_vec::<f32>().unwrap()
+        stat.value().into_data().try_to_vec::<f32>().unwrap()
     }
 
     #[test]
