@@ -73,7 +73,7 @@ fn main() {
             || weight_grad::im2col_weight_grad(&g, &x, &dy),
             || winograd::conv3x3_weight_grad(&g, &x, &dy),
         );
-        let used = if winograd::measured_faster(&g) {
+        let used = if winograd::use_for_forward(&g) {
             " (Winograd faster)"
         } else {
             ""

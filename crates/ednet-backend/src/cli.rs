@@ -90,7 +90,7 @@ impl BackendArgs {
 
     /// Starts the CPU runtime with `--threads` workers (else `default_threads`): see
     /// [`configure_cpu_threads`].
-    pub fn configure_cpu(&self, default_threads: usize) -> Result<(), rayon::ThreadPoolBuildError> {
+    pub fn configure_cpu(&self, default_threads: usize) -> Result<(), crate::cpu::CpuSetupError> {
         configure_cpu_threads(self.threads_or(default_threads))
     }
 }

@@ -52,16 +52,30 @@ pub fn keep_freed_memory() -> bool {
     }
 }
 
+/// Why the CPU runtime could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum CpuSetupError {
+    /// `EDNET_SIMD` names no level, or one this CPU lacks.
+    #[error(transparent)]
+    Simd(#[from] crate::kernels::simd::SimdError),
+    /// The global thread pool could not be started (it may have been started already).
+    #[error("starting the CPU thread pool: {0}")]
+    ThreadPool(#[from] rayon::ThreadPoolBuildError),
+}
+
 /// Starts the global thread pool of the CPU backends with `threads` workers (0 = one per
 /// core), each flushing subnormal floats to zero, and sets the calling thread likewise.
-/// Also applies [`keep_freed_memory`]. Call it once, before any tensor work.
-pub fn configure_cpu_threads(threads: usize) -> Result<(), rayon::ThreadPoolBuildError> {
+/// Also applies [`keep_freed_memory`] and checks `EDNET_SIMD`
+/// ([`crate::kernels::simd`]). Call it once, before any tensor work.
+pub fn configure_cpu_threads(threads: usize) -> Result<(), CpuSetupError> {
+    crate::kernels::simd::SimdLevel::from_env()?;
     flush_denormals();
     keep_freed_memory();
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .start_handler(|_| flush_denormals())
-        .build_global()
+        .build_global()?;
+    Ok(())
 }
 
 /// Runs `f` on a worker thread of the global thread pool while the caller waits. The parallel

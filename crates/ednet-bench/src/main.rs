@@ -145,7 +145,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     }
     c.run_on
         .configure_cpu(DEFAULT_THREADS)
-        .context("thread pool")?;
+        .context("setting up the CPU runtime")?;
     let backend = c.run_on.backend_or(BackendKind::Flex);
     let threads = c.run_on.threads_or(DEFAULT_THREADS);
     let device = if backward {
@@ -278,7 +278,7 @@ fn sync(t: Tensor<4>) {
 fn profile(c: Common) -> Result<()> {
     c.run_on
         .configure_cpu(DEFAULT_THREADS)
-        .context("thread pool")?;
+        .context("setting up the CPU runtime")?;
     let device = inference_device(c.run_on.backend_or(BackendKind::Flex))?;
     let m = EdNet::new(&EdNetConfig::default(), &device);
     let (left, right) = (input(&c, 1, &device), input(&c, 2, &device));

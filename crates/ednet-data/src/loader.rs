@@ -7,7 +7,7 @@
 //! Back-pressure: workers never run more than `prefetch` batches ahead of the consumer.
 
 use std::collections::BTreeMap;
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 
 use rand::seq::SliceRandom;
@@ -149,9 +149,13 @@ pub fn load_sample(
         let mut rng = rng_for(crop_rng_parts);
         let win = CropWindow::random(&mut rng, left.height, left.width, ch, cw)
             .map_err(|e| DataError::format(&sample.left, e.to_string()))?;
-        left = crop_rgb(&left, win);
-        right = crop_rgb(&right, win);
-        disparity = disparity.map(|d| crop_disparity(&d, win));
+        let named = |path: &std::path::Path, e: DataError| DataError::format(path, e.to_string());
+        left = crop_rgb(&left, win).map_err(|e| named(&sample.left, e))?;
+        right = crop_rgb(&right, win).map_err(|e| named(&sample.right, e))?;
+        let disparity_path = sample.disparity.as_deref().unwrap_or(&sample.left);
+        disparity = disparity
+            .map(|d| crop_disparity(&d, win).map_err(|e| named(disparity_path, e)))
+            .transpose()?;
     }
     Ok(LoadedSample {
         name: sample.name.clone(),
@@ -321,6 +325,46 @@ struct Shared {
     changed: Condvar,
 }
 
+impl Shared {
+    /// The queue. Its lock is held only for counter updates and map insertions and removals,
+    /// each complete or not begun, so a panic elsewhere while it was held leaves a usable
+    /// queue: carry on rather than cascade the panic into every thread.
+    fn lock(&self) -> MutexGuard<'_, Queue> {
+        self.queue.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    /// Waits for a change of the queue ([`Shared::lock`] on poisoning).
+    fn wait<'a>(&self, guard: MutexGuard<'a, Queue>) -> MutexGuard<'a, Queue> {
+        self.changed
+            .wait(guard)
+            .unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// The batch at `index`, or an error naming it when making it panicked: the consumer waiting
+/// for that batch gets the error instead of waiting forever.
+fn batch_or_error(
+    samples: &[StereoSample],
+    config: &LoaderConfig,
+    order: &[usize],
+    epoch: u64,
+    index: usize,
+) -> Result<Batch> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        BatchLoader::make_batch(samples, config, order, epoch, index)
+    }))
+    .unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("no message");
+        Err(DataError::Invalid(format!(
+            "loading batch {index} of epoch {epoch} panicked: {message}"
+        )))
+    })
+}
+
 fn worker(
     samples: &[StereoSample],
     config: &LoaderConfig,
@@ -331,12 +375,12 @@ fn worker(
 ) {
     loop {
         let index = {
-            let mut q = state.queue.lock().expect("loader queue poisoned");
+            let mut q = state.lock();
             while !q.cancelled
                 && q.next_claim < total
                 && q.next_claim >= q.next_yield + config.prefetch.max(1)
             {
-                q = state.changed.wait(q).expect("loader queue poisoned");
+                q = state.wait(q);
             }
             if q.cancelled || q.next_claim >= total {
                 return;
@@ -344,8 +388,8 @@ fn worker(
             q.next_claim += 1;
             q.next_claim - 1
         };
-        let batch = BatchLoader::make_batch(samples, config, order, epoch, index);
-        let mut q = state.queue.lock().expect("loader queue poisoned");
+        let batch = batch_or_error(samples, config, order, epoch, index);
+        let mut q = state.lock();
         q.ready.insert(index, batch);
         state.changed.notify_all();
     }
@@ -373,7 +417,7 @@ impl Iterator for EpochBatches {
 
     fn next(&mut self) -> Option<Result<Batch>> {
         if self.workers.is_empty() {
-            let mut q = self.state.queue.lock().expect("loader queue poisoned");
+            let mut q = self.state.lock();
             if q.next_yield >= self.total {
                 return None;
             }
@@ -389,7 +433,7 @@ impl Iterator for EpochBatches {
                 index,
             ));
         }
-        let mut q = self.state.queue.lock().expect("loader queue poisoned");
+        let mut q = self.state.lock();
         if q.next_yield >= self.total {
             return None;
         }
@@ -400,7 +444,7 @@ impl Iterator for EpochBatches {
                 self.state.changed.notify_all();
                 return Some(batch);
             }
-            q = self.state.changed.wait(q).expect("loader queue poisoned");
+            q = self.state.wait(q);
         }
     }
 }

@@ -73,24 +73,41 @@ fn crop_interleaved<T: Copy>(data: &[T], width: usize, channels: usize, win: Cro
     out
 }
 
-/// The pixels of `image` inside `win` (which must lie inside the image).
-pub fn crop_rgb(image: &RgbImage, win: CropWindow) -> RgbImage {
-    assert!(win.top + win.height <= image.height && win.left + win.width <= image.width);
-    RgbImage {
-        width: win.width,
-        height: win.height,
-        data: crop_interleaved(&image.data, image.width, 3, win),
+impl CropWindow {
+    /// An error unless the window lies inside a `width x height` image.
+    fn check_inside(&self, width: usize, height: usize) -> Result<()> {
+        let fits = self.top.checked_add(self.height).is_some_and(|b| b <= height)
+            && self.left.checked_add(self.width).is_some_and(|r| r <= width);
+        if fits {
+            Ok(())
+        } else {
+            Err(DataError::Invalid(format!(
+                "crop window {} x {} (w x h) at column {}, row {} does not fit in a {} x {} \
+                 image",
+                self.width, self.height, self.left, self.top, width, height
+            )))
+        }
     }
 }
 
-/// The values of `map` inside `win` (which must lie inside the map).
-pub fn crop_disparity(map: &DisparityMap, win: CropWindow) -> DisparityMap {
-    assert!(win.top + win.height <= map.height && win.left + win.width <= map.width);
-    DisparityMap {
+/// The pixels of `image` inside `win`; an error when the window does not lie inside it.
+pub fn crop_rgb(image: &RgbImage, win: CropWindow) -> Result<RgbImage> {
+    win.check_inside(image.width, image.height)?;
+    Ok(RgbImage {
+        width: win.width,
+        height: win.height,
+        data: crop_interleaved(&image.data, image.width, 3, win),
+    })
+}
+
+/// The values of `map` inside `win`; an error when the window does not lie inside it.
+pub fn crop_disparity(map: &DisparityMap, win: CropWindow) -> Result<DisparityMap> {
+    win.check_inside(map.width, map.height)?;
+    Ok(DisparityMap {
         width: win.width,
         height: win.height,
         data: crop_interleaved(&map.data, map.width, 1, win),
-    }
+    })
 }
 
 /// Converts 8-bit RGB to planar (`3 x H x W`) float values, ImageNet-normalised:
@@ -230,8 +247,8 @@ mod tests {
             height: 3,
             width: 4,
         };
-        let c = crop_rgb(&rgb, win);
-        let d = crop_disparity(&disp, win);
+        let c = crop_rgb(&rgb, win).unwrap();
+        let d = crop_disparity(&disp, win).unwrap();
         for y in 0..3 {
             for x in 0..4 {
                 let expect = 10 * (y + 1) + x + 2;
@@ -306,5 +323,27 @@ mod tests {
             }
             assert_eq!(unpad_planar(&padded, c, ph, pw, pad), data);
         }
+    }
+
+    #[test]
+    fn a_window_outside_the_image_is_an_error_naming_both_sizes() {
+        let rgb = RgbImage {
+            width: 4,
+            height: 3,
+            data: vec![0; 36],
+        };
+        let win = CropWindow {
+            top: 1,
+            left: 2,
+            height: 3,
+            width: 2,
+        };
+        let err = crop_rgb(&rgb, win).unwrap_err().to_string();
+        assert!(err.contains("2 x 3") && err.contains("4 x 3 image"), "{err}");
+        let huge = CropWindow {
+            top: usize::MAX,
+            ..win
+        };
+        assert!(crop_rgb(&rgb, huge).is_err());
     }
 }

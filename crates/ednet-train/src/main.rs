@@ -106,7 +106,7 @@ fn run(mut args: Args) -> Result<ExitCode> {
         }
         (None, None) => bail!("--config FILE or --resume RUN_DIR is required"),
     };
-    configure_cpu_threads(config.train.threads).context("thread pool")?;
+    configure_cpu_threads(config.train.threads).context("setting up the CPU runtime")?;
     let options = RunOptions {
         progress: if args.quiet {
             ProgressMode::Quiet

@@ -210,7 +210,9 @@ pub fn data_parallel_gradients(
                 .collect();
             handles
                 .into_iter()
-                .map(|h| h.join().expect("a replica's step panicked"))
+                // A replica's panic (a GPU out of memory, a lost device) reaches the caller
+                // with its own message.
+                .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
                 .collect()
         })
     } else {

@@ -14,11 +14,11 @@ use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
-/// ([`super::winograd::measured_faster`]) run as [`super::winograd::conv3x3`], 3-D ones that
+/// ([`super::winograd::use_for_forward`]) run as [`super::winograd::conv3x3`], 3-D ones that
 /// unfold each depth slice once ([`super::depth_slices::applies`]) as
 /// [`super::depth_slices::forward`].
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    if super::winograd::measured_faster(geometry) {
+    if super::winograd::use_for_forward(geometry) {
         return super::winograd::conv3x3(geometry, x, w);
     }
     if super::depth_slices::applies(geometry) {

@@ -28,6 +28,7 @@ mod flex_pointwise;
 pub mod pointwise;
 mod shared;
 mod short_copy;
+pub mod simd;
 #[cfg(test)]
 mod test_support;
 mod uninit;
@@ -404,9 +405,9 @@ mod tests {
         // gradient of this layer all run as Winograd.
         let forward = geometry_2d(2, ci, co, size, 3, 1, 1, 1);
         let input_grad = geometry_2d(2, co, ci, size, 3, 1, 1, 1);
-        assert!(winograd::measured_faster(&forward));
-        assert!(winograd::measured_faster(&input_grad));
-        assert!(winograd::weight_grad_measured_faster(&forward));
+        assert!(winograd::use_for_forward(&forward));
+        assert!(winograd::use_for_forward(&input_grad));
+        assert!(winograd::use_for_weight_grad(&forward));
         let conv = Conv2dConfig::new([ci, co], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device());

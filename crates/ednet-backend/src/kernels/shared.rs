@@ -17,8 +17,9 @@ impl SharedPtr {
     }
 }
 
-/// Defines `unsafe fn $name(args)`, which runs `body` compiled for AVX-512 or AVX2 when the CPU
-/// has them (detected at run time), and `unsafe fn $plain(args)`, the body itself (always
+/// Defines `unsafe fn $name(args)`, which runs `body` compiled for AVX-512 or AVX2 as
+/// [`crate::kernels::simd::simd_level`] says (the widest the CPU has unless `EDNET_SIMD`
+/// names another), and `unsafe fn $plain(args)`, the body itself (always
 /// inlined, so that each build compiles it with its own instructions).
 macro_rules! multiversioned {
     (
@@ -46,13 +47,13 @@ macro_rules! multiversioned {
                     // SAFETY: the caller's contract, passed on.
                     unsafe { $plain($($arg),*) }
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F; the rest is the caller's contract.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2; the rest is the caller's contract.
-                    return unsafe { avx2($($arg),*) };
+                match $crate::kernels::simd::simd_level() {
+                    // SAFETY: the level is one the CPU has (`SimdLevel::is_available`); the
+                    // rest is the caller's contract.
+                    $crate::kernels::simd::SimdLevel::Avx512 => return unsafe { avx512($($arg),*) },
+                    // SAFETY: as above.
+                    $crate::kernels::simd::SimdLevel::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::kernels::simd::SimdLevel::Plain => {}
                 }
             }
             // SAFETY: the caller's contract, passed on.

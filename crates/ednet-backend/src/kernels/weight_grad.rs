@@ -135,11 +135,11 @@ pub(super) fn tiles(g: &ConvGeometry, tile_floats: usize) -> Vec<Tile> {
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
-/// ([`super::winograd::weight_grad_measured_faster`]) run as
+/// ([`super::winograd::use_for_weight_grad`]) run as
 /// [`super::winograd::conv3x3_weight_grad`], 3-D ones that unfold each depth slice once
 /// ([`super::depth_slices::applies`]) as [`super::depth_slices::weight_grad`].
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    if super::winograd::weight_grad_measured_faster(geometry) {
+    if super::winograd::use_for_weight_grad(geometry) {
         return super::winograd::conv3x3_weight_grad(geometry, x, dy);
     }
     if super::depth_slices::applies(geometry) {

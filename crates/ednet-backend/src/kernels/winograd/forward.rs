@@ -12,7 +12,7 @@ use super::{
 
 /// The output `[batch, out_channels, oh, ow]` of convolving `x` (`[batch, in_channels, ih,
 /// iw]`) with the 3 x 3 kernels `w` (`[out_channels, in_channels, 3, 3]`) at stride 1 and the
-/// geometry's padding, no bias; all contiguous. Any channel count and size: [`super::measured_faster`]
+/// geometry's padding, no bias; all contiguous. Any channel count and size: [`super::use_for_forward`]
 /// says when this is faster than im2col.
 pub fn conv3x3(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     conv3x3_blocked(g, x, w, tiles_per_block(g))

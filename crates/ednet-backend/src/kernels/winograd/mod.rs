@@ -2,8 +2,8 @@
 //! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
 //! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]). Tested and
 //! used by [`super::conv_forward::conv_forward`] and [`super::weight_grad::conv_weight_grad`]
-//! on the layers where it measured faster ([`measured_faster`],
-//! [`weight_grad_measured_faster`]).
+//! on the layers where it measured faster ([`use_for_forward`],
+//! [`use_for_weight_grad`]).
 //!
 //! With `d` a 4 x 4 input patch and `g` a 3 x 3 kernel, the 2 x 2 output of correlating them is
 //! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`, where (Lavin and Gray's matrices)
@@ -40,46 +40,44 @@ use chunks::{CHUNK, SPAN, copy_short, multiversioned, patch_chunk, store};
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
 
-/// Fewest input and output channels for which Winograd may be faster (`cargo bench --bench
-/// conv3x3`: with 16, the transforms cost more than the saved multiplications).
+/// Fewest input and output channels for Winograd: with fewer, the transforms cost more than
+/// the saved multiplications.
 const MIN_CHANNELS: usize = 32;
 
-/// Least `Ci·Co / (Ci + Co)` for which the forward pass measured faster at the training sizes
-/// (256 x 512, 320 x 640) as well as at the inference size: the saved multiplications grow
-/// with `Ci·Co` per tile, the transforms with `Ci + Co`. (96 -> 32 and 32 -> 64, at 24 and
-/// 21, were faster only at 384 x 1280.)
+/// Least `Ci·Co / (Ci + Co)` for the forward pass: the saved multiplications grow with
+/// `Ci·Co` per tile, the transforms with `Ci + Co`. The floor is where the forward is faster
+/// at the training sizes as well as at the inference size (`cargo bench --bench conv3x3`;
+/// the measurements are in `docs/benchmarks/runs/`).
 const MIN_CHANNEL_BALANCE: usize = 25;
 
-/// Fewest input channels for which the weight gradient measured faster, at the training sizes
-/// 320 x 640 and 256 x 512 (`examples/kernel_time`, Winograd / im2col, median of 7 alternating
-/// rounds, 2026-12-20): 0.71-0.90 for EDNet's 80 -> 256, 128 -> 128 and 128 -> 384 layers;
-/// 1.06 for 64 -> 192 and 1.17 for 64 -> 64, so not 64.
+/// Fewest input channels for the weight gradient: below, transforming the output gradients
+/// costs more than the saved multiplications (`examples/kernel_time`, Winograd against
+/// im2col at the training sizes).
 const MIN_GRAD_IN_CHANNELS: usize = 80;
 
-/// Fewest output positions per batch item for which Winograd measured faster (512 and 800,
-/// conv4_1 at 256 x 512 and 320 x 640, were faster; 200, conv5_1 and iconv5 at 320 x 640,
-/// slower: the transformed kernels, up to 32 MB, cost more than the saved multiplications).
-/// Per item, so that a batch computes each item exactly as a batch of one does.
+/// Fewest output positions per batch item for the forward pass: on smaller maps the
+/// transformed kernels (up to 32 MB) cost more than the saved multiplications. Per item, so
+/// that a batch computes each item exactly as a batch of one does.
 const MIN_POSITIONS: usize = 512;
 
-/// Fewest output positions per batch item for which the weight gradient measured faster:
-/// 200 (10 x 20: conv4_1, conv5_1 and iconv5 at 0.77-0.88 of im2col), not 50 (5 x 10: 1.8-2.6).
+/// Fewest output positions per batch item for the weight gradient (the kernel transform is
+/// paid once per call there, so smaller maps than the forward's still gain).
 const MIN_GRAD_POSITIONS: usize = 200;
 
 /// Largest transformed input of one of a block's 16 products (`V[ξ]`), in floats (32 KB: a
 /// block's transformed inputs and products stay in a core's L2 cache between the transforms
-/// and the products; measured faster than 4x and 8x that).
+/// and the products; 4x and 8x that were slower).
 const PRODUCT_FLOATS: usize = 1 << 13;
 
 /// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
 /// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
 /// stride and dilation 1, enough channels and positions.
 /// [`super::conv_forward::conv_forward`] dispatches on it.
-pub fn measured_faster(g: &ConvGeometry) -> bool {
+pub fn use_for_forward(g: &ConvGeometry) -> bool {
     channels_and_shape_fit(g) && g.output_len() >= MIN_POSITIONS
 }
 
-/// The shape and channel conditions of [`measured_faster`], without its positions.
+/// The shape and channel conditions of [`use_for_forward`], without its positions.
 fn channels_and_shape_fit(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
@@ -93,10 +91,10 @@ fn channels_and_shape_fit(g: &ConvGeometry) -> bool {
 }
 
 /// Whether this convolution's weight gradient measured faster as F(2 x 2, 3 x 3) than as
-/// im2col: the shape and channels of [`measured_faster`], at least [`MIN_GRAD_IN_CHANNELS`]
+/// im2col: the shape and channels of [`use_for_forward`], at least [`MIN_GRAD_IN_CHANNELS`]
 /// input channels and [`MIN_GRAD_POSITIONS`] output positions.
 /// [`super::weight_grad::conv_weight_grad`] dispatches on it.
-pub fn weight_grad_measured_faster(g: &ConvGeometry) -> bool {
+pub fn use_for_weight_grad(g: &ConvGeometry) -> bool {
     channels_and_shape_fit(g)
         && g.in_channels >= MIN_GRAD_IN_CHANNELS
         && g.output_len() >= MIN_GRAD_POSITIONS
@@ -712,9 +710,9 @@ mod tests {
     fn faster_only_for_unit_stride_3x3_with_enough_work() {
         // (in, out channels), input size, kernel, stride, padding, dilation.
         let g = |(ci, co), size, k, s, p, d| geometry_2d(1, ci, co, size, k, s, p, d);
-        let forward = |(ci, co), size, k, s, p, d| measured_faster(&g((ci, co), size, k, s, p, d));
+        let forward = |(ci, co), size, k, s, p, d| use_for_forward(&g((ci, co), size, k, s, p, d));
         let grad = |(ci, co), size, k, s, p, d| {
-            weight_grad_measured_faster(&g((ci, co), size, k, s, p, d))
+            use_for_weight_grad(&g((ci, co), size, k, s, p, d))
         };
         assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
         assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
@@ -745,7 +743,7 @@ mod tests {
         assert!(!forward((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(grad((128, 128), (16, 16), 3, 1, 1, 1));
         assert!(!grad((128, 128), (14, 14), 3, 1, 1, 1));
-        assert!(!measured_faster(&geometry_3d()));
-        assert!(!weight_grad_measured_faster(&geometry_3d()));
+        assert!(!use_for_forward(&geometry_3d()));
+        assert!(!use_for_weight_grad(&geometry_3d()));
     }
 }

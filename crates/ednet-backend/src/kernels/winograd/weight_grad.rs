@@ -13,7 +13,7 @@ use super::{
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
 /// convolution of `x` (`[batch, in_channels, ih, iw]`) whose output gradient is `dy`
 /// (`[batch, out_channels, oh, ow]`), both contiguous. Any channel count and size:
-/// [`super::measured_faster`] says when this is faster than im2col.
+/// [`super::use_for_forward`] says when this is faster than im2col.
 pub fn conv3x3_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
     let channels = g.in_channels.max(g.out_channels);
     // The products' depth is the block's tiles: wider blocks than the forward's, so that
