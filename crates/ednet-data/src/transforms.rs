@@ -76,8 +76,14 @@ fn crop_interleaved<T: Copy>(data: &[T], width: usize, channels: usize, win: Cro
 impl CropWindow {
     /// An error unless the window lies inside a `width x height` image.
     fn check_inside(&self, width: usize, height: usize) -> Result<()> {
-        let fits = self.top.checked_add(self.height).is_some_and(|b| b <= height)
-            && self.left.checked_add(self.width).is_some_and(|r| r <= width);
+        let fits = self
+            .top
+            .checked_add(self.height)
+            .is_some_and(|b| b <= height)
+            && self
+                .left
+                .checked_add(self.width)
+                .is_some_and(|r| r <= width);
         if fits {
             Ok(())
         } else {
@@ -339,7 +345,10 @@ mod tests {
             width: 2,
         };
         let err = crop_rgb(&rgb, win).unwrap_err().to_string();
-        assert!(err.contains("2 x 3") && err.contains("4 x 3 image"), "{err}");
+        assert!(
+            err.contains("2 x 3") && err.contains("4 x 3 image"),
+            "{err}"
+        );
         let huge = CropWindow {
             top: usize::MAX,
             ..win

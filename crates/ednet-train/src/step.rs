@@ -212,7 +212,10 @@ pub fn data_parallel_gradients(
                 .into_iter()
                 // A replica's panic (a GPU out of memory, a lost device) reaches the caller
                 // with its own message.
-                .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+                })
                 .collect()
         })
     } else {

@@ -711,9 +711,7 @@ mod tests {
         // (in, out channels), input size, kernel, stride, padding, dilation.
         let g = |(ci, co), size, k, s, p, d| geometry_2d(1, ci, co, size, k, s, p, d);
         let forward = |(ci, co), size, k, s, p, d| use_for_forward(&g((ci, co), size, k, s, p, d));
-        let grad = |(ci, co), size, k, s, p, d| {
-            use_for_weight_grad(&g((ci, co), size, k, s, p, d))
-        };
+        let grad = |(ci, co), size, k, s, p, d| use_for_weight_grad(&g((ci, co), size, k, s, p, d));
         assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
         assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
         assert!(forward((256, 32), (32, 32), 3, 1, 1, 1));
