@@ -26,7 +26,7 @@ row() { # kind height width batch
     anchors="torch onnx"
   fi
   for r in $(seq "$rounds"); do
-    "$bench" "$kind" --height "$h" --width "$w" --batch "$b" --runs 3 --json "$out/ours-$r.json" > /dev/null
+    "$bench" "$kind" --height "$h" --width "$w" --batch "$b" --threads 2 --runs 3 --json "$out/ours-$r.json" > /dev/null
     python3 scripts/pytorch_bench.py "$kind" --height "$h" --width "$w" --batch "$b" --runs 3 \
       --json "$out/torch-$r.json" > /dev/null
     if [[ $anchors == *onnx* ]]; then

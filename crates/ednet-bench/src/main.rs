@@ -38,7 +38,7 @@ struct Common {
     /// Batch size.
     #[arg(long, default_value_t = 1)]
     batch: usize,
-    /// Backend (default flex) and CPU threads (default 2).
+    /// Backend (default flex) and CPU threads (default: one per core).
     #[command(flatten)]
     run_on: BackendArgs,
     /// Timed runs (the median is reported).
@@ -95,8 +95,16 @@ fn input(c: &Common, seed: usize, device: &Device) -> Tensor<4> {
     )
 }
 
-/// CPU threads unless `--threads` says otherwise: the two cores of the project's machine.
-const DEFAULT_THREADS: usize = 2;
+/// CPU threads unless `--threads` says otherwise: 0, one per core.
+const DEFAULT_THREADS: usize = 0;
+
+/// The number of CPU threads `--threads` (else [`DEFAULT_THREADS`]) gives: 0 is one per core.
+fn threads_in_use(run_on: &BackendArgs) -> usize {
+    match run_on.threads_or(DEFAULT_THREADS) {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    }
+}
 
 /// What one timed run does.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -147,7 +155,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
         .configure_cpu(DEFAULT_THREADS)
         .context("setting up the CPU runtime")?;
     let backend = c.run_on.backend_or(BackendKind::Flex);
-    let threads = c.run_on.threads_or(DEFAULT_THREADS);
+    let threads = threads_in_use(&c.run_on);
     let device = if backward {
         training_device(backend)?
     } else {
@@ -323,7 +331,7 @@ fn profile(c: Common) -> Result<()> {
         c.height,
         c.width,
         c.batch,
-        c.run_on.threads_or(DEFAULT_THREADS)
+        threads_in_use(&c.run_on)
     );
     println!("| --- | --- | --- |");
     for (name, ms) in rows {
