@@ -84,14 +84,21 @@ pub fn configure_cpu_threads(threads: usize) -> Result<(), CpuSetupError> {
 /// until it is done (thousands of such round trips per training step).
 /// Inside [`crate::kernels::with_burn_ops`], `f` runs inside it too.
 pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    let burn_ops = crate::kernels::burn_ops_only();
-    rayon::scope(|_| {
-        if burn_ops {
-            crate::kernels::with_burn_ops(f)
-        } else {
-            f()
-        }
-    })
+    #[cfg(any(test, feature = "testing"))]
+    {
+        let burn_ops = crate::kernels::burn_ops_only();
+        rayon::scope(|_| {
+            if burn_ops {
+                crate::kernels::with_burn_ops(f)
+            } else {
+                f()
+            }
+        })
+    }
+    #[cfg(not(any(test, feature = "testing")))]
+    {
+        rayon::scope(|_| f())
+    }
 }
 
 #[cfg(test)]

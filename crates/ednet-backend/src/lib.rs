@@ -24,6 +24,7 @@ pub mod kernels;
 pub mod ops;
 pub mod random;
 pub mod resources;
+#[cfg(any(test, feature = "testing"))]
 pub mod testing;
 
 pub use device::{BackendError, BackendKind};

@@ -36,12 +36,14 @@ pub mod volume_conv;
 pub mod weight_grad;
 pub mod winograd;
 
+#[cfg(any(test, feature = "testing"))]
 use std::cell::Cell;
 
 use burn::tensor::Tensor;
 use burn::tensor::module::BatchNormTrainOutput;
 use burn::tensor::ops::{ConvOptions, ConvTransposeOptions};
 
+#[cfg(any(test, feature = "testing"))]
 thread_local! {
     /// Whether this thread's calls go to Burn's own operations ([`with_burn_ops`]).
     static BURN_OPS_ONLY: Cell<bool> = const { Cell::new(false) };
@@ -52,6 +54,8 @@ thread_local! {
 /// second CPU implementation of every operation (other blocking, other summation order) to
 /// measure how far two correct f32 computations of the same network differ. A nested call
 /// and a panic inside `f` restore the previous setting; other threads are not affected.
+/// Test builds only (the `testing` feature): a release build has no switch to read.
+#[cfg(any(test, feature = "testing"))]
 pub fn with_burn_ops<R>(f: impl FnOnce() -> R) -> R {
     struct Restore(bool);
     impl Drop for Restore {
@@ -63,9 +67,18 @@ pub fn with_burn_ops<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
-/// Whether the calling thread is inside [`with_burn_ops`].
+/// Whether the calling thread is inside [`with_burn_ops`] (always `false` without the
+/// `testing` feature).
+#[inline]
 pub fn burn_ops_only() -> bool {
-    BURN_OPS_ONLY.with(Cell::get)
+    #[cfg(any(test, feature = "testing"))]
+    {
+        BURN_OPS_ONLY.with(Cell::get)
+    }
+    #[cfg(not(any(test, feature = "testing")))]
+    {
+        false
+    }
 }
 
 /// `burn::tensor::module::conv2d`, with the fast forward and gradients where they apply
