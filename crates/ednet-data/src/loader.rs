@@ -341,8 +341,9 @@ impl Shared {
     }
 }
 
-/// The batch at `index`, or an error naming it when making it panicked: the consumer waiting
-/// for that batch gets the error instead of waiting forever.
+/// The batch at `index`, or an error naming it when making it panicked: with workers, the
+/// consumer waiting for that batch gets the error instead of waiting forever; without, the
+/// same error as with them.
 fn batch_or_error(
     samples: &[StereoSample],
     config: &LoaderConfig,
@@ -425,7 +426,7 @@ impl Iterator for EpochBatches {
             q.next_yield += 1;
             drop(q);
             let l = &self.loader;
-            return Some(BatchLoader::make_batch(
+            return Some(batch_or_error(
                 &l.samples,
                 &l.config,
                 &self.order,
