@@ -212,3 +212,87 @@ fn check_json_takes_a_path_or_a_dash_and_the_old_form_warns() {
     assert_eq!(old, file);
     assert!(text(&o.stderr).contains("--json -"), "{}", text(&o.stderr));
 }
+
+#[test]
+fn augment_ops_apply_in_order_and_bad_ops_name_themselves() {
+    use ednet_data::augment::ColorOp;
+    use ednet_data::augment::geometry;
+    use ednet_data::disparity::read_disparity;
+    use ednet_data::image_io::read_rgb;
+
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("sf");
+    synth("sceneflow", &root);
+    let left = root.join("FlyingThings3D/frames_finalpass/TRAIN/A/0000/left/0006.png");
+    let right = root.join("FlyingThings3D/frames_finalpass/TRAIN/A/0000/right/0006.png");
+    let disp = root.join("FlyingThings3D/disparity/TRAIN/A/0000/left/0006.pfm");
+    let out = dir.path().join("out");
+    let args = |ops: &str| {
+        vec![
+            "augment".to_string(),
+            "--left".into(),
+            left.display().to_string(),
+            "--right".into(),
+            right.display().to_string(),
+            "--disp".into(),
+            disp.display().to_string(),
+            "--ops".into(),
+            ops.into(),
+            "--out".into(),
+            out.display().to_string(),
+        ]
+    };
+    let run = |ops: &str| {
+        let a = args(ops);
+        ednet_data(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = run("right:gamma=1.3, vflip");
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    // The same two steps by the library: gamma on the right view only, then the flip.
+    let (mut l, mut r) = (read_rgb(&left).unwrap(), read_rgb(&right).unwrap());
+    let mut d = read_disparity(&disp).unwrap();
+    ColorOp::Gamma.apply(&mut r, 1.3);
+    geometry::flip_vertical(&mut l);
+    geometry::flip_vertical(&mut r);
+    geometry::flip_disparity_vertical(&mut d);
+    assert_eq!(read_rgb(out.join("left.png")).unwrap(), l);
+    assert_eq!(read_rgb(out.join("right.png")).unwrap(), r);
+    assert_eq!(read_disparity(out.join("disp.pfm")).unwrap(), d);
+
+    let o = run("scale=2:1.5");
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let scaled = read_disparity(out.join("disp.pfm")).unwrap();
+    assert_eq!((scaled.width, scaled.height), (128, 48));
+
+    let o = run("gamma=1.1, sharpen=2");
+    assert!(!o.status.success());
+    let err = text(&o.stderr);
+    assert!(
+        err.contains("unknown op `sharpen=2`") && err.contains("eraser=X:Y:W:H"),
+        "{err}"
+    );
+}
+
+#[test]
+fn augment_grid_draws_the_presets_rows_from_a_training_config() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
+    let grid = dir.path().join("grid.png");
+    let o = ednet_data(&[
+        "augment",
+        "--config",
+        config.to_str().unwrap(),
+        "--preset",
+        "aanet",
+        "--samples",
+        "3",
+        "--seed",
+        "2",
+        "--grid",
+        grid.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let picture = ednet_data::image_io::read_rgb(&grid).unwrap();
+    // smoke.toml crops 64 x 128: three tiles of 128 and two gaps of 4; three rows of 64.
+    assert_eq!((picture.width, picture.height), (3 * 128 + 8, 3 * 64 + 8));
+}

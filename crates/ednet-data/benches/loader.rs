@@ -1,11 +1,13 @@
 //! Loader throughput: pairs per second from Scene Flow-sized PNG + PFM files to normalised,
-//! cropped 320 x 640 batches of 8, for several worker counts. Prints a table.
+//! cropped 320 x 640 batches of 8, for several worker counts, without augmentation and with
+//! the `aanet` and `raft` presets. Prints a table.
 //!
 //! `cargo bench -p ednet-data --bench loader` (uses a temporary synthetic tree of 960 x 540
 //! pairs; set `EDNET_BENCH_PAIRS` to change its size).
 
 use std::time::Instant;
 
+use ednet_data::augment::config::Preset;
 use ednet_data::dataset::{DatasetSpec, Pass, Split};
 use ednet_data::loader::{BatchLoader, LoaderConfig};
 use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
@@ -35,9 +37,17 @@ fn main() {
         "loader: {} Scene Flow-sized pairs (960 x 540 PNG + PFM), crop 320 x 640, batch 8",
         samples.len()
     );
-    println!("| workers | batches | pairs/s | ms per batch of 8 |");
-    println!("| --- | --- | --- | --- |");
-    for workers in [0, 1, 2] {
+    println!("| augment | workers | batches | pairs/s | ms per batch of 8 |");
+    println!("| --- | --- | --- | --- | --- |");
+    let presets = [
+        ("none", Preset::None),
+        ("aanet", Preset::Aanet),
+        ("raft", Preset::Raft),
+    ];
+    for ((name, preset), workers) in presets
+        .into_iter()
+        .flat_map(|p| [0, 1, 2].map(move |w| (p, w)))
+    {
         let loader = BatchLoader::new(
             samples.clone(),
             LoaderConfig {
@@ -48,6 +58,7 @@ fn main() {
                 workers,
                 prefetch: 4,
                 seed: 0,
+                augment: preset.parameters(),
             },
         )
         .expect("loader");
@@ -63,7 +74,7 @@ fn main() {
         let secs = start.elapsed().as_secs_f64();
         let batches = count / 8;
         println!(
-            "| {workers} | {batches} | {:.1} | {:.0} |",
+            "| {name} | {workers} | {batches} | {:.1} | {:.0} |",
             count as f64 / secs,
             1000.0 * secs / batches as f64
         );

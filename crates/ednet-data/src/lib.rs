@@ -6,13 +6,17 @@
 //!   and file lists, indexed from their published layouts.
 //! - [`transforms`]: validity masks, random crops, ImageNet normalisation, padding to a
 //!   multiple of 64 and back.
+//! - [`augment`]: training-time augmentation (AANet's colour jitter with Pillow's 8-bit
+//!   arithmetic and vertical flip; scale, eraser, vertical jitter, horizontal flip).
 //! - [`loader`]: a deterministic, multi-threaded batch loader.
 //! - [`synth`] and [`synth_tree`]: synthetic stereo scenes with exact ground truth, written
 //!   as Scene Flow or KITTI trees.
 //! - [`fs`]: whole-file reads and atomic writes.
 //! - [`check`]: dataset verification and disparity statistics (`ednet-data check|stats`).
 
+pub mod augment;
 pub mod check;
+pub mod colormap;
 pub mod dataset;
 pub mod disparity;
 pub mod error;

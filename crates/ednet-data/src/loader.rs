@@ -2,8 +2,8 @@
 //! of the consumer, and yields batches in a fixed order.
 //!
 //! Determinism: the order of an epoch is a function of `(seed, epoch)` alone, and the
-//! random crop of a sample a function of `(seed, epoch, sample index)` alone, so the
-//! batches are bit-identical whatever the number of workers (including none).
+//! random crop and augmentation of a sample a function of `(seed, epoch, sample index)`
+//! alone, so the batches are bit-identical whatever the number of workers (including none).
 //! Back-pressure: workers never run more than `prefetch` batches ahead of the consumer.
 
 use std::collections::BTreeMap;
@@ -12,10 +12,11 @@ use std::thread::JoinHandle;
 
 use rand::seq::SliceRandom;
 
+use crate::augment::{Augmentation, StereoViews};
 use crate::disparity::{DisparityMap, read_disparity};
 use crate::error::{DataError, Result};
 use crate::image_io::{RgbImage, read_rgb};
-use crate::sample::StereoSample;
+use crate::sample::{GroundTruthDensity, StereoSample};
 use crate::seed::rng_for;
 use crate::transforms::{CropWindow, crop_disparity, crop_rgb, normalize_imagenet};
 
@@ -35,8 +36,10 @@ pub struct LoaderConfig {
     pub workers: usize,
     /// Batches decoded ahead of the consumer at most.
     pub prefetch: usize,
-    /// Seed of shuffling and cropping.
+    /// Seed of shuffling, cropping and augmentation.
     pub seed: u64,
+    /// Training-time augmentation ([`Augmentation::none`] by default).
+    pub augment: Augmentation,
 }
 
 impl Default for LoaderConfig {
@@ -49,6 +52,7 @@ impl Default for LoaderConfig {
             workers: 2,
             prefetch: 4,
             seed: 0,
+            augment: Augmentation::none(),
         }
     }
 }
@@ -138,33 +142,88 @@ pub fn read_sample(sample: &StereoSample) -> Result<(RgbImage, RgbImage, Option<
     Ok((left, right, disparity))
 }
 
-/// Reads, crops and normalises one sample. `crop_rng_parts` seeds the crop window.
+/// The tag that separates a sample's augmentation stream from its crop stream.
+const AUGMENT_STREAM: u64 = 0xA06;
+
+/// Reads, augments, crops and normalises one sample (see [`augmented_views`]).
 pub fn load_sample(
     sample: &StereoSample,
     crop: Option<(usize, usize)>,
-    crop_rng_parts: &[u64],
+    augment: &Augmentation,
+    rng_parts: &[u64],
 ) -> Result<LoadedSample> {
-    let (mut left, mut right, mut disparity) = read_sample(sample)?;
-    if let Some((ch, cw)) = crop {
-        let mut rng = rng_for(crop_rng_parts);
-        let win = CropWindow::random(&mut rng, left.height, left.width, ch, cw)
-            .map_err(|e| DataError::format(&sample.left, e.to_string()))?;
-        let named = |path: &std::path::Path, e: DataError| DataError::format(path, e.to_string());
-        left = crop_rgb(&left, win).map_err(|e| named(&sample.left, e))?;
-        right = crop_rgb(&right, win).map_err(|e| named(&sample.right, e))?;
-        let disparity_path = sample.disparity.as_deref().unwrap_or(&sample.left);
-        disparity = disparity
-            .map(|d| crop_disparity(&d, win).map_err(|e| named(disparity_path, e)))
-            .transpose()?;
-    }
+    let views = augmented_views(sample, crop, augment, rng_parts)?;
     Ok(LoadedSample {
         name: sample.name.clone(),
-        height: left.height,
-        width: left.width,
-        left: normalize_imagenet(&left),
-        right: normalize_imagenet(&right),
-        disparity: disparity.map(|d| d.data),
+        height: views.left.height,
+        width: views.left.width,
+        left: normalize_imagenet(&views.left),
+        right: normalize_imagenet(&views.right),
+        disparity: views.disparity.map(|d| d.data),
     })
+}
+
+/// Reads, augments and crops one sample: what training sees before normalisation.
+/// `rng_parts` seeds the crop window (the generator of `rng_parts` alone) and the
+/// augmentation (`rng_parts` and a tag of its own), so a sample's crop does not depend on
+/// the augmentation's parameters.
+pub fn augmented_views(
+    sample: &StereoSample,
+    crop: Option<(usize, usize)>,
+    augment: &Augmentation,
+    rng_parts: &[u64],
+) -> Result<StereoViews> {
+    let (left, right, disparity) = read_sample(sample)?;
+    let right_disparity = if augment.hflip > 0.0 && disparity.is_some() {
+        let path = sample.right_disparity.as_ref().ok_or_else(|| {
+            DataError::format(
+                &sample.left,
+                "augment.hflip needs the right view's disparity ground truth, which this \
+                 sample does not have",
+            )
+        })?;
+        let map = read_disparity(path)?;
+        check_same_size(
+            (&sample.left, left.width, left.height),
+            (path, map.width, map.height),
+        )?;
+        Some(map)
+    } else {
+        None
+    };
+    let draw = augment.draw(
+        &mut rng_for(&[rng_parts, &[AUGMENT_STREAM]].concat()),
+        (left.height, left.width),
+        crop,
+    );
+    let mut views = StereoViews {
+        left,
+        right,
+        disparity,
+        right_disparity,
+        sparse: sample.density == GroundTruthDensity::Sparse,
+    };
+    draw.scale_views(&mut views);
+    if let Some((ch, cw)) = crop {
+        let mut rng = rng_for(rng_parts);
+        let (height, width) = (views.left.height, views.left.width);
+        let win = CropWindow::random(&mut rng, height, width, ch, cw)
+            .map_err(|e| DataError::format(&sample.left, e.to_string()))?;
+        let right_win = win.shifted_rows(draw.y_offset, height);
+        let named = |path: &std::path::Path, e: DataError| DataError::format(path, e.to_string());
+        views.left = crop_rgb(&views.left, win).map_err(|e| named(&sample.left, e))?;
+        views.right = crop_rgb(&views.right, right_win).map_err(|e| named(&sample.right, e))?;
+        let disparity_path = sample.disparity.as_deref().unwrap_or(&sample.left);
+        let crop_map = |map: Option<DisparityMap>, win| {
+            map.map(|d| crop_disparity(&d, win).map_err(|e| named(disparity_path, e)))
+                .transpose()
+        };
+        views.disparity = crop_map(views.disparity.take(), win)?;
+        views.right_disparity = crop_map(views.right_disparity.take(), right_win)?;
+    }
+    draw.finish(&mut views)
+        .map_err(|reason| DataError::format(&sample.left, reason))?;
+    Ok(views)
 }
 
 /// Stacks loaded samples into a batch; sizes must agree.
@@ -220,6 +279,24 @@ impl BatchLoader {
                 config.batch_size
             )));
         }
+        if config.augment.hflip > 0.0 {
+            let lacking: Vec<&StereoSample> = samples
+                .iter()
+                .filter(|s| s.disparity.is_some() && s.right_disparity.is_none())
+                .collect();
+            if let Some(first) = lacking.first() {
+                return Err(DataError::Invalid(format!(
+                    "augment.hflip = {} needs the right view's disparity ground truth, which \
+                     {} of the {} samples do not have (e.g. {}); Scene Flow has it as \
+                     disparity/.../right/*.pfm, KITTI, Middlebury and file lists do not: set \
+                     augment.hflip = 0",
+                    config.augment.hflip,
+                    lacking.len(),
+                    samples.len(),
+                    first.left.display()
+                )));
+            }
+        }
         Ok(BatchLoader {
             samples: Arc::new(samples),
             config,
@@ -270,8 +347,8 @@ impl BatchLoader {
             .iter()
             .map(|&i| {
                 let sample = &samples[i];
-                load_sample(sample, config.crop, &[config.seed, 0xC409, epoch, i as u64])
-                    .map(|l| (l, sample))
+                let parts = [config.seed, 0xC409, epoch, i as u64];
+                load_sample(sample, config.crop, &config.augment, &parts).map(|l| (l, sample))
             })
             .collect::<Result<Vec<_>>>()?;
         collate(index, loaded)

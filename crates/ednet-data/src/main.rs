@@ -7,10 +7,17 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 
+use ednet_data::augment::StereoViews;
+use ednet_data::augment::config::{AugmentSection, Preset, TrainingView};
+use ednet_data::augment::grid::draw_grid;
+use ednet_data::augment::ops::{FORMS, parse_ops};
 use ednet_data::check::{SplitReport, check_samples, file_stats};
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Pass, Split};
+use ednet_data::disparity::{read_disparity, write_disparity};
 use ednet_data::fs::write_output;
+use ednet_data::image_io::{read_rgb, write_rgb_png};
 use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
+use ednet_data::{GroundTruthDensity, StereoSample};
 
 /// Stereo dataset tools for EDNet.
 #[derive(Parser)]
@@ -37,6 +44,13 @@ enum CheckLayout {
     Middlebury,
     Eth3d,
     List,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PresetArg {
+    Aanet,
+    Raft,
+    None,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -98,6 +112,46 @@ enum Command {
         /// output; a bare `--json`, the old form, means `-`).
         #[arg(long, num_args = 0..=1)]
         json: Option<Option<PathBuf>>,
+    },
+    /// Apply augmentation steps to a pair (`--ops ... --out DIR`), or draw a picture of what
+    /// training sees (`--grid FILE.png`, from a pair or a training config's dataset).
+    Augment {
+        /// Left view (PNG or JPEG).
+        #[arg(long, requires = "right")]
+        left: Option<PathBuf>,
+        /// Right view.
+        #[arg(long, requires = "left")]
+        right: Option<PathBuf>,
+        /// Left disparity (PFM, or KITTI 16-bit PNG: sparse, 0 = no value).
+        #[arg(long, requires = "left")]
+        disp: Option<PathBuf>,
+        /// Steps applied in order, comma-separated: contrast=F, gamma=G, brightness=B, hue=H,
+        /// saturation=S (prefix left: or right: for one view), vflip, scale=SX:SY,
+        /// eraser=X:Y:W:H, yjitter=DY. Writes DIR/left.png, DIR/right.png, DIR/disp.pfm.
+        #[arg(long, requires = "out", conflicts_with = "grid")]
+        ops: Option<String>,
+        /// Output folder of --ops.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// A training config: --grid draws from its training split with its [augment] and
+        /// [train] crop.
+        #[arg(long, conflicts_with = "left")]
+        config: Option<PathBuf>,
+        /// Preset for --grid (default: the config's [augment], else aanet).
+        #[arg(long, value_enum)]
+        preset: Option<PresetArg>,
+        /// Seed of the --grid draws.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Rows (draws) of the --grid picture.
+        #[arg(long, default_value_t = 4)]
+        samples: usize,
+        /// Write the picture of --samples draws here (PNG).
+        #[arg(long)]
+        grid: Option<PathBuf>,
+        /// Disparity shown white in the picture.
+        #[arg(long, default_value_t = 192.0)]
+        max_disp: f32,
     },
     /// Print one JSON object with width, height, channels, valid, min, max, mean of a PFM or
     /// KITTI 16-bit PNG disparity file (PFM: non-finite invalid; PNG: 0 invalid).
@@ -225,12 +279,126 @@ fn run(cli: Cli) -> Result<ExitCode> {
             });
             check(&spec, &splits, max_disp, threads, json.as_deref())
         }
+        Command::Augment {
+            left,
+            right,
+            disp,
+            ops,
+            out,
+            config,
+            preset,
+            seed,
+            samples,
+            grid,
+            max_disp,
+        } => {
+            let pair = left.zip(right).map(|(left, right)| StereoSample {
+                name: left.display().to_string(),
+                density: match &disp {
+                    Some(d) if d.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) => {
+                        GroundTruthDensity::Sparse
+                    }
+                    _ => GroundTruthDensity::Dense,
+                },
+                left,
+                right,
+                disparity: disp,
+                right_disparity: None,
+                evaluation: Default::default(),
+            });
+            let preset = preset.map(|p| match p {
+                PresetArg::Aanet => Preset::Aanet,
+                PresetArg::Raft => Preset::Raft,
+                PresetArg::None => Preset::None,
+            });
+            match (ops, grid) {
+                (Some(ops), None) => {
+                    let Some(sample) = pair else {
+                        bail!("--ops needs --left and --right")
+                    };
+                    let out = out.expect("clap requires --out with --ops");
+                    apply_ops(&sample, &ops, &out)
+                }
+                (None, Some(grid)) => {
+                    let (samples_list, section, crop) = match (pair, config) {
+                        (Some(sample), None) => (vec![sample], AugmentSection::default(), None),
+                        (None, Some(config)) => {
+                            let view = TrainingView::load(&config)?;
+                            let train = view
+                                .dataset
+                                .index(Split::Train)
+                                .with_context(|| format!("{}: [dataset]", config.display()))?;
+                            (train, view.augment, Some(view.crop))
+                        }
+                        _ => bail!("--grid needs --left and --right, or --config"),
+                    };
+                    let section = match preset {
+                        Some(p) => AugmentSection::preset(p),
+                        None => section,
+                    };
+                    let augment = section.resolve().map_err(anyhow::Error::msg)?;
+                    let picture =
+                        draw_grid(&samples_list, &augment, crop, seed, samples, max_disp)?;
+                    write_rgb_png(&grid, &picture)?;
+                    println!(
+                        "wrote {} ({} draws, {} x {})",
+                        grid.display(),
+                        samples,
+                        picture.width,
+                        picture.height
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
+                _ => bail!("ednet-data augment needs --ops OPS --out DIR, or --grid FILE.png"),
+            }
+        }
         Command::Stats { file } => {
             let stats = file_stats(&file)?;
             println!("{}", serde_json::to_string(&stats)?);
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `augment --ops`: the steps applied to a pair, written to `out`.
+fn apply_ops(sample: &StereoSample, ops: &str, out: &Path) -> Result<ExitCode> {
+    let steps = parse_ops(ops).map_err(|e| anyhow::anyhow!("--ops: {e}"))?;
+    if steps.is_empty() {
+        bail!("--ops names no step; the accepted forms are {FORMS}");
+    }
+    let mut views = StereoViews {
+        left: read_rgb(&sample.left)?,
+        right: read_rgb(&sample.right)?,
+        disparity: sample.disparity.as_ref().map(read_disparity).transpose()?,
+        right_disparity: None,
+        sparse: sample.density == GroundTruthDensity::Sparse,
+    };
+    let size = |w: usize, h: usize| (w, h);
+    let left_size = size(views.left.width, views.left.height);
+    if size(views.right.width, views.right.height) != left_size
+        || views
+            .disparity
+            .as_ref()
+            .is_some_and(|d| size(d.width, d.height) != left_size)
+    {
+        bail!(
+            "{}: the views and the disparity must have one size (left is {} x {})",
+            sample.left.display(),
+            left_size.0,
+            left_size.1
+        );
+    }
+    for step in &steps {
+        step.apply(&mut views);
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_rgb_png(out.join("left.png"), &views.left)?;
+    write_rgb_png(out.join("right.png"), &views.right)?;
+    if let Some(d) = &views.disparity {
+        write_disparity(out.join("disp.pfm"), d)?;
+    }
+    println!("wrote {} ({} steps)", out.display(), steps.len());
+    Ok(ExitCode::SUCCESS)
 }
 
 fn check(

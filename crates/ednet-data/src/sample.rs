@@ -24,6 +24,9 @@ pub struct StereoSample {
     pub right: PathBuf,
     /// Left disparity (PFM or KITTI PNG); `None` for test sets without ground truth.
     pub disparity: Option<PathBuf>,
+    /// Right disparity (Scene Flow's `disparity/.../right/*.pfm`), where the dataset has
+    /// it; read only by the horizontal-flip augmentation.
+    pub right_disparity: Option<PathBuf>,
     /// Dense or sparse ground truth (meaningless without `disparity`).
     pub density: GroundTruthDensity,
     /// Benchmark extras for the official evaluation protocols, where the dataset has them.
@@ -49,5 +52,6 @@ impl StereoSample {
         [&self.left, &self.right]
             .into_iter()
             .chain(self.disparity.as_ref())
+            .chain(self.right_disparity.as_ref())
     }
 }

@@ -63,6 +63,18 @@ impl CropWindow {
     }
 }
 
+impl CropWindow {
+    /// The window moved by `rows` (down when positive), kept inside an image of
+    /// `image_height` rows.
+    pub fn shifted_rows(self, rows: isize, image_height: usize) -> Self {
+        let last_top = image_height.saturating_sub(self.height) as isize;
+        CropWindow {
+            top: (self.top as isize + rows).clamp(0, last_top) as usize,
+            ..self
+        }
+    }
+}
+
 /// Crops interleaved rows of `channels` values per pixel.
 fn crop_interleaved<T: Copy>(data: &[T], width: usize, channels: usize, win: CropWindow) -> Vec<T> {
     let mut out = Vec::with_capacity(win.height * win.width * channels);

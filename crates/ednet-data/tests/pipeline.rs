@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use ednet_data::augment::Augmentation;
 use ednet_data::check::check_samples;
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, Pass, Split, missing_files};
 use ednet_data::disparity::read_disparity;
@@ -159,6 +160,7 @@ fn loader(root: &Path, workers: usize, crop: Option<(usize, usize)>) -> BatchLoa
             workers,
             prefetch: 2,
             seed: 42,
+            augment: Augmentation::none(),
         },
     )
     .unwrap()

@@ -33,8 +33,14 @@ pub enum EvalConfigError {
 /// The sections of a training configuration besides `[dataset]` and `[model]`: evaluation
 /// accepts and ignores them. The one list of their names (`ednet-train`'s configuration has
 /// exactly these, which its tests check).
-pub const TRAINING_SECTIONS: [&str; 5] =
-    ["train", "optimizer", "schedule", "validation", "checkpoint"];
+pub const TRAINING_SECTIONS: [&str; 6] = [
+    "train",
+    "optimizer",
+    "schedule",
+    "validation",
+    "checkpoint",
+    "augment",
+];
 
 #[derive(Deserialize)]
 struct Raw {

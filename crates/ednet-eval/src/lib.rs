@@ -12,7 +12,7 @@
 //! - [`inference`]: a stereo pair of any size through the network (normalise, pad to 64,
 //!   predict, crop back).
 
-pub mod colormap;
+pub use ednet_data::colormap;
 pub mod config;
 pub mod devkit;
 pub mod evaluate;

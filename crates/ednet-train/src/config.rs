@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use ednet_backend::device::BackendKind;
+use ednet_data::augment::Augmentation;
+use ednet_data::augment::config::AugmentSection;
 use ednet_data::dataset::{DatasetSpec, Split};
 use ednet_model::EdNetConfig;
 use serde::{Deserialize, Serialize};
@@ -210,6 +212,9 @@ pub struct TrainConfig {
     /// `[checkpoint]`.
     #[serde(default)]
     pub checkpoint: CheckpointSection,
+    /// `[augment]` (default: the `aanet` preset, the paper's recipe).
+    #[serde(default)]
+    pub augment: AugmentSection,
 }
 
 /// Applies `section.key=value` overrides to a TOML document. The value is parsed as TOML
@@ -294,6 +299,7 @@ impl TrainConfig {
     pub fn validate(&self) -> Result<(), String> {
         self.model.validate()?;
         self.schedule.validate()?;
+        self.augmentation()?;
         let t = &self.train;
         if t.batch_size == 0 {
             return Err("train.batch_size must be at least 1".into());
@@ -332,7 +338,12 @@ impl TrainConfig {
         Ok(())
     }
 
-    /// The configuration as TOML (what the run directory records).
+    /// The training augmentation: `[augment]`'s preset with its overrides.
+    pub fn augmentation(&self) -> Result<Augmentation, String> {
+        self.augment.resolve()
+    }
+
+    /// The configuration as TOML (what a run directory records).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("a config serialises")
     }
@@ -361,6 +372,7 @@ mod tests {
         );
         assert_eq!(c.schedule, Schedule::sceneflow());
         assert_eq!(c.model, EdNetConfig::default());
+        assert_eq!(c.augmentation().unwrap(), Augmentation::aanet());
         assert!(
             matches!(&c.dataset, DatasetSpec::Sceneflow { root, .. } if root == Path::new("/base/data"))
         );

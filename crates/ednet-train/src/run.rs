@@ -301,6 +301,7 @@ impl Run {
                 workers: t.workers,
                 prefetch: 4,
                 seed: t.seed,
+                augment: config.augmentation().map_err(anyhow::Error::msg)?,
             },
         )?;
         let per_epoch = loader.batches_per_epoch();

@@ -9,8 +9,8 @@ use ednet_train::checkpoint::{self, read_state};
 use ednet_train::config::TrainConfig;
 use ednet_train::run::{Ending, RunOptions, train};
 
-/// The smoke config, 2 epochs of 4 steps on 64 x 64 crops, validated on one pair after each
-/// epoch.
+/// The smoke config with the paper's augmentation (`aanet`), 2 epochs of 4 steps on 64 x 64
+/// crops, validated on one pair after each epoch.
 fn config(extra: &[&str]) -> TrainConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml");
     let mut overrides: Vec<String> = [
@@ -21,6 +21,7 @@ fn config(extra: &[&str]) -> TrainConfig {
         "validation.at_start=false",
         "checkpoint.keep_last=0",
         "checkpoint.every_steps=0",
+        "augment.preset=aanet",
     ]
     .map(String::from)
     .to_vec();

@@ -57,6 +57,7 @@ pub fn index_file_list(root: &Path, list: &Path) -> Result<Vec<StereoSample>> {
             left: root.join(left),
             right: root.join(right),
             disparity,
+            right_disparity: None,
             density,
             evaluation: Default::default(),
         });

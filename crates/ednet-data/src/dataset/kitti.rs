@@ -139,6 +139,7 @@ pub fn index_kitti(
             right: base.join(f.right).join(&file_name),
             left,
             disparity,
+            right_disparity: None,
             density: GroundTruthDensity::Sparse,
             evaluation,
         });

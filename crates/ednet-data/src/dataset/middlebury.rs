@@ -112,6 +112,7 @@ fn scene_samples(image_dir: &Path, gt_dir: Option<&Path>) -> Result<Vec<StereoSa
                 left: folder.join("im0.png"),
                 right: folder.join("im1.png"),
                 disparity: gt.map(|g| g.join("disp0GT.pfm")),
+                right_disparity: None,
                 density: GroundTruthDensity::Dense,
                 evaluation: EvaluationFiles {
                     noc_mask: mask,

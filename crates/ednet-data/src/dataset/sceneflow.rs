@@ -159,11 +159,14 @@ pub fn index_sceneflow(
                     .replace("/left/", "/")
                     .trim_end_matches(".png")
                     .to_string();
+                let right_disparity =
+                    replace_component(&disparity, "left", "right").filter(|path| path.is_file());
                 samples.push(StereoSample {
                     name,
                     left,
                     right,
                     disparity: Some(disparity),
+                    right_disparity,
                     density: GroundTruthDensity::Dense,
                     evaluation: Default::default(),
                 });

@@ -138,6 +138,10 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let batch = common::tiny_batch(2, (64, 128), 1);
     let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
     let on_gpu = model.clone().fork(&gpu);
+    // The passes that measure burn-flex's spread run on a copy: each training-mode forward
+    // updates the batch-norm running statistics, and `model` and `on_gpu` are compared after
+    // one step each.
+    let spare = model.clone().fork(&cpu);
 
     let StepPass {
         loss: cpu_loss,
@@ -162,17 +166,17 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         nudged(&batch, 1, 1.0),
     ]
     .iter()
-    .map(|b| training_pass(&model, b, &cpu).grads)
+    .map(|b| training_pass(&spare, b, &cpu).grads)
     .collect();
     perturbed.push(ednet_backend::kernels::with_burn_ops(|| {
-        training_pass(&model, &batch, &cpu).grads
+        training_pass(&spare, &batch, &cpu).grads
     }));
     let gpu_deviation = relative_l2(&gpu_prediction, &cpu_prediction);
     perturbed.extend(at_gpu_rounding_level(
         "prediction",
         gpu_deviation,
         |ulps, k| {
-            let pass = training_pass(&model, &nudged(&batch, k, ulps), &cpu);
+            let pass = training_pass(&spare, &nudged(&batch, k, ulps), &cpu);
             (relative_l2(&pass.prediction, &cpu_prediction), pass.grads)
         },
     ));

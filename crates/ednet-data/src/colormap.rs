@@ -1,6 +1,6 @@
 //! Colour maps for disparity visualisation.
 
-use ednet_data::image_io::RgbImage;
+use crate::image_io::RgbImage;
 
 /// Control colours (RGB in [0, 1]) and the relative width of the segment that starts at
 /// each, as in the KITTI devkit's disparity colouring: black, blue, magenta, red, ... white.
