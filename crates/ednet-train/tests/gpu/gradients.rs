@@ -118,8 +118,9 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// perturbations of the images, the step with Burn's own operations in place of
 /// `ednet_backend::kernels` (a second CPU implementation of every convolution and batch norm),
 /// and two nudges of the images that move burn-flex's prediction as far as the GPU's rounding
-/// moves it ([`at_gpu_rounding_level`]); and the parameters after Adam within 1e-6 of the
-/// CPU's Adam of the same gradients. burn-flex's spread is large for two kinds of tensors of
+/// moves it ([`at_gpu_rounding_level`]); the batch-norm running statistics after the pass
+/// within 1e-4 or 5 times that spread; and the trained parameters after Adam within 1e-6 of
+/// the CPU's Adam of the same gradients. burn-flex's spread is large for two kinds of tensors of
 /// an untrained EDNet: the biases of convolutions followed by batch normalisation (their exact
 /// gradient is zero, so what is left is rounding; relative spread ~1.5) and the weights at
 /// 1/64 scale, where batch statistics are taken over a few values. Without the rounding-level
@@ -138,10 +139,16 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let batch = common::tiny_batch(2, (64, 128), 1);
     let model = EdNet::new_seeded(&EdNetConfig::default(), &cpu, 21);
     let on_gpu = model.clone().fork(&gpu);
-    // The passes that measure burn-flex's spread run on a copy: each training-mode forward
-    // updates the batch-norm running statistics, and `model` and `on_gpu` are compared after
-    // one step each.
-    let spare = model.clone().fork(&cpu);
+    // Each training-mode forward updates the batch-norm running statistics, and `model` and
+    // `on_gpu` are compared after one pass each: the passes that measure burn-flex's spread
+    // run on copies of their own (a fork's statistics are its own), each from the
+    // statistics before any pass.
+    let pristine = model.clone().fork(&cpu);
+    let spread_pass = |batch: &Batch| {
+        let copy = pristine.clone().fork(&cpu);
+        let pass = training_pass(&copy, batch, &cpu);
+        (pass, running_statistics(&copy))
+    };
 
     let StepPass {
         loss: cpu_loss,
@@ -160,24 +167,31 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     // burn-flex's own spread: the batch summed in another order, under one-ulp nudges, with
     // Burn's own operations in place of ours (other blocking, other summation order), and
     // under nudges that move its prediction as far as the GPU's rounding moves it.
-    let mut perturbed: Vec<GradientsParams> = [
+    let mut perturbed: Vec<(GradientsParams, Statistics)> = [
         reversed(&batch),
         nudged(&batch, 0, 1.0),
         nudged(&batch, 1, 1.0),
     ]
     .iter()
-    .map(|b| training_pass(&spare, b, &cpu).grads)
+    .map(|b| {
+        let (pass, statistics) = spread_pass(b);
+        (pass.grads, statistics)
+    })
     .collect();
     perturbed.push(ednet_backend::kernels::with_burn_ops(|| {
-        training_pass(&spare, &batch, &cpu).grads
+        let (pass, statistics) = spread_pass(&batch);
+        (pass.grads, statistics)
     }));
     let gpu_deviation = relative_l2(&gpu_prediction, &cpu_prediction);
     perturbed.extend(at_gpu_rounding_level(
         "prediction",
         gpu_deviation,
         |ulps, k| {
-            let pass = training_pass(&spare, &nudged(&batch, k, ulps), &cpu);
-            (relative_l2(&pass.prediction, &cpu_prediction), pass.grads)
+            let (pass, statistics) = spread_pass(&nudged(&batch, k, ulps));
+            (
+                relative_l2(&pass.prediction, &cpu_prediction),
+                (pass.grads, statistics),
+            )
         },
     ));
     let names = names(&model);
@@ -185,23 +199,52 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let noise = largest(
         perturbed
             .iter()
-            .map(|g| errors(&parameters(&model, Some(g)), &expected))
+            .map(|(g, _)| errors(&parameters(&model, Some(g)), &expected))
             .collect(),
     );
     let got = parameters(&on_gpu, Some(&gpu_grads));
     let within = assert_within_noise("gradient", &names, &got, &expected, &noise, 1e-3);
     eprintln!("gradients within 1e-3: {within} of {}", expected.len());
 
+    // The running statistics after one training forward: within the forward tolerance of
+    // 1e-4, or 5 times burn-flex's spread (the mean of a channel whose values nearly cancel
+    // carries the rounding of all of them).
+    let expected_statistics = running_statistics(&model);
+    let statistics_noise = largest(
+        perturbed
+            .iter()
+            .map(|(_, s)| errors(s, &expected_statistics))
+            .collect(),
+    );
+    let within = assert_within_noise(
+        "running statistic",
+        &names,
+        &running_statistics(&on_gpu),
+        &expected_statistics,
+        &statistics_noise,
+        1e-4,
+    );
+    eprintln!(
+        "running statistics within 1e-4: {within} of {}",
+        expected_statistics.len()
+    );
+
     // One Adam step, as `train_step` takes it, on each backend from the GPU's gradients: the
     // GPU's parameters after it are the CPU's Adam of the same gradients. (Not of the CPU's
     // gradients: Adam's first step moves each parameter by about the learning rate times the
     // sign of its gradient, so an entry whose gradient is within rounding of zero moves the
     // other way: measured on lavapipe, one of the 32 of `conv_compress.bn1.bias`, 0.35
-    // relative L2 for the tensor. The gradients themselves are compared above.)
-    let adam_step = |model: EdNet, grads: GradientsParams| {
-        parameters(&adam(0.9, 0.999).step(1e-3, model, grads), None)
+    // relative L2 for the tensor. The gradients themselves are compared above.) The trained
+    // tensors only: Adam leaves the running statistics as they are, compared above.
+    let trained = |all: BTreeMap<ParamId, Vec<f32>>| -> BTreeMap<ParamId, Vec<f32>> {
+        all.into_iter()
+            .filter(|(id, _)| expected.contains_key(id))
+            .collect()
     };
-    let before = parameters(&model, None);
+    let adam_step = |model: EdNet, grads: GradientsParams| {
+        trained(parameters(&adam(0.9, 0.999).step(1e-3, model, grads), None))
+    };
+    let before = trained(parameters(&model, None));
     let after_cpu = adam_step(
         model.clone(),
         copied_to(&cpu.clone().inner(), &model, &gpu_grads),
@@ -232,6 +275,21 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         before.len(),
         names[&worst]
     );
+}
+
+/// A model's batch-norm running statistics, by id.
+type Statistics = BTreeMap<ParamId, Vec<f32>>;
+
+/// The tensors of `model` named `running_mean` or `running_var`, as values.
+fn running_statistics(model: &EdNet) -> Statistics {
+    let names = names(model);
+    parameters(model, None)
+        .into_iter()
+        .filter(|(id, _)| {
+            let name = &names[id];
+            name.ends_with(".running_mean") || name.ends_with(".running_var")
+        })
+        .collect()
 }
 
 /// `grads` copied to `device`, tensor by tensor (the parameter ids are `model`'s).

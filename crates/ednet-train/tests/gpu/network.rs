@@ -52,8 +52,10 @@ fn input(batch: usize, h: usize, w: usize, seed: u64) -> Tensor<4> {
 }
 
 /// The default variant at a second size, a batch of one (every variant at 64 x 128:
-/// [`crate::variants`]).
+/// [`crate::variants`]). Ignored on CI: the smoke run's test evaluates its checkpoint on the
+/// GPU at this size, and the training-forward test runs these shapes too.
 #[test]
+#[ignore = "covered on CI by the smoke run's checkpoint evaluation at 128 x 256"]
 fn f_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
     let Some(gpu) = gpu() else { return };
     let _turn = one_at_a_time();
