@@ -10,14 +10,14 @@ use ednet_data::synth::render_pair;
 use ednet_model::weights::save_pytorch_safetensors;
 use ednet_model::{EdNet, EdNetConfig};
 
-fn infer(args: &[&str]) -> Output {
+pub(crate) fn infer(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ednet-infer"))
         .args(args)
         .output()
         .expect("the binary runs")
 }
 
-fn setup(dir: &Path, height: usize, width: usize) -> (String, String, String) {
+pub(crate) fn setup(dir: &Path, height: usize, width: usize) -> (String, String, String) {
     let weights = dir.join("weights.safetensors");
     save_pytorch_safetensors(
         &EdNet::new(&EdNetConfig::default(), &Device::flex()),

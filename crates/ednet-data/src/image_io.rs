@@ -85,6 +85,44 @@ pub fn write_rgb_png(path: impl AsRef<Path>, image: &RgbImage) -> Result<()> {
     write_file_atomically(path, &bytes)
 }
 
+/// Writes a `width x height` single-channel PNG of 8 or 16 bits (`P` = `u8` or `u16`),
+/// row-major values, atomically.
+fn write_gray_png<P>(path: &Path, width: usize, height: usize, values: &[P]) -> Result<()>
+where
+    P: image::Primitive + 'static,
+    image::Luma<P>: image::PixelWithColorType<Subpixel = P>,
+    [P]: image::EncodableLayout,
+{
+    let buffer: image::ImageBuffer<image::Luma<P>, Vec<P>> =
+        image::ImageBuffer::from_raw(width as u32, height as u32, values.to_vec())
+            .ok_or_else(|| DataError::format(path, "image size does not match its data"))?;
+    let mut bytes = Vec::new();
+    buffer
+        .write_to(&mut Cursor::new(&mut bytes), ImageFormat::Png)
+        .map_err(|e| DataError::format(path, format!("PNG encoding failed: {e}")))?;
+    write_file_atomically(path, &bytes)
+}
+
+/// Writes an 8-bit greyscale PNG (`width x height` values, row-major), atomically.
+pub fn write_gray8_png(
+    path: impl AsRef<Path>,
+    width: usize,
+    height: usize,
+    values: &[u8],
+) -> Result<()> {
+    write_gray_png(path.as_ref(), width, height, values)
+}
+
+/// Writes a 16-bit greyscale PNG (`width x height` values, row-major), atomically.
+pub fn write_gray16_png(
+    path: impl AsRef<Path>,
+    width: usize,
+    height: usize,
+    values: &[u16],
+) -> Result<()> {
+    write_gray_png(path.as_ref(), width, height, values)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -33,8 +33,9 @@ pub enum EvalConfigError {
 /// The sections of a training configuration besides `[dataset]` and `[model]`: evaluation
 /// accepts and ignores them. The one list of their names (`ednet-train`'s configuration has
 /// exactly these, which its tests check).
-pub const TRAINING_SECTIONS: [&str; 6] = [
+pub const TRAINING_SECTIONS: [&str; 7] = [
     "train",
+    "loss",
     "optimizer",
     "schedule",
     "validation",

@@ -11,14 +11,20 @@
 //! - [`config`]: the `[dataset]` and `[model]` of a training configuration.
 //! - [`inference`]: a stereo pair of any size through the network (normalise, pad to 64,
 //!   predict, crop back).
+//! - [`camera`]: a user's own camera: calibration files, depth maps and point clouds.
+//! - [`consistency`]: the right view's disparity and the left-right consistency check.
+//! - [`rectification`]: the vertical offset between a pair's views.
 
 pub use ednet_data::colormap;
+pub mod camera;
 pub mod config;
+pub mod consistency;
 pub mod devkit;
 pub mod evaluate;
 pub mod inference;
 pub mod metrics;
 pub mod predictions;
+pub mod rectification;
 pub mod report;
 pub mod submission;
 pub mod visualize;

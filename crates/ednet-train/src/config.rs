@@ -10,6 +10,7 @@ use ednet_data::dataset::{DatasetSpec, Split};
 use ednet_model::EdNetConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::photometric::PhotometricConstants;
 use crate::schedule::Schedule;
 
 /// Why a configuration cannot be used.
@@ -93,6 +94,60 @@ impl Default for TrainSection {
             devices: 1,
             max_steps: 0,
             out_dir: None,
+        }
+    }
+}
+
+/// What the network is trained against.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// The paper's multi-scale smooth-L1 against the ground truth.
+    #[default]
+    Supervised,
+    /// The photometric loss of the left view against the warped right view, no ground truth
+    /// needed ([`crate::photometric`]).
+    Photometric,
+}
+
+/// `[loss]`: which loss, and the photometric loss's constants (the scale weights are
+/// `train.loss_weights`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LossSection {
+    /// `supervised` (default) or `photometric`.
+    pub kind: LossKind,
+    /// The SSIM share of the photometric error (default 0.85).
+    pub alpha: f64,
+    /// The weight of the edge-aware smoothness (default 1e-3).
+    pub smoothness: f64,
+    /// SSIM's C1 (default 0.01^2).
+    pub ssim_c1: f64,
+    /// SSIM's C2 (default 0.03^2).
+    pub ssim_c2: f64,
+}
+
+impl Default for LossSection {
+    fn default() -> Self {
+        let c = PhotometricConstants::default();
+        LossSection {
+            kind: LossKind::Supervised,
+            alpha: c.alpha,
+            smoothness: c.smoothness,
+            ssim_c1: c.ssim_c1,
+            ssim_c2: c.ssim_c2,
+        }
+    }
+}
+
+impl LossSection {
+    /// The photometric loss's constants.
+    pub fn photometric(&self) -> PhotometricConstants {
+        PhotometricConstants {
+            alpha: self.alpha,
+            smoothness: self.smoothness,
+            ssim_c1: self.ssim_c1,
+            ssim_c2: self.ssim_c2,
         }
     }
 }
@@ -200,6 +255,9 @@ pub struct TrainConfig {
     /// `[train]`.
     #[serde(default)]
     pub train: TrainSection,
+    /// `[loss]` (default: the paper's supervised loss).
+    #[serde(default)]
+    pub loss: LossSection,
     /// `[optimizer]`.
     #[serde(default)]
     pub optimizer: OptimizerSection,
@@ -304,6 +362,17 @@ impl TrainConfig {
         if t.batch_size == 0 {
             return Err("train.batch_size must be at least 1".into());
         }
+        if self.loss.kind == LossKind::Photometric {
+            if let Some(problem) = self.loss.photometric().problem() {
+                return Err(problem);
+            }
+            if t.devices > 1 {
+                return Err(format!(
+                    "loss.kind = \"photometric\" trains on one device: train.devices = {} must be 1",
+                    t.devices
+                ));
+            }
+        }
         let o = &self.optimizer;
         if !(0.0..1.0).contains(&o.beta1) || !(0.0..1.0).contains(&o.beta2) {
             return Err(format!(
@@ -393,6 +462,44 @@ mod tests {
         sections.sort_unstable();
         listed.sort_unstable();
         assert_eq!(sections, listed);
+    }
+
+    #[test]
+    fn the_loss_section_selects_the_photometric_loss_and_checks_its_constants() {
+        let parse = |overrides: &[&str]| {
+            let overrides: Vec<String> = overrides.iter().map(|o| o.to_string()).collect();
+            TrainConfig::parse(MINIMAL, Path::new("c.toml"), Path::new("."), &overrides)
+        };
+        assert_eq!(parse(&[]).unwrap().loss.kind, LossKind::Supervised);
+        let c = parse(&["loss.kind=photometric", "loss.alpha=0.5"]).unwrap();
+        assert_eq!(c.loss.kind, LossKind::Photometric);
+        assert_eq!(
+            c.loss.photometric(),
+            PhotometricConstants {
+                alpha: 0.5,
+                ..PhotometricConstants::default()
+            }
+        );
+        let refused = [
+            (
+                &["loss.kind=photometric", "loss.alpha=1.5"][..],
+                "loss.alpha",
+            ),
+            (
+                &["loss.kind=photometric", "loss.ssim_c2=0"][..],
+                "loss.ssim_c2",
+            ),
+            (
+                &["loss.kind=photometric", "train.devices=2"][..],
+                "train.devices",
+            ),
+            (&["loss.kind=photometrc"][..], "photometrc"),
+            (&["loss.smoothnes=1"][..], "smoothnes"),
+        ];
+        for (overrides, key) in refused {
+            let err = parse(overrides).unwrap_err().to_string();
+            assert!(err.contains(key), "{overrides:?}: {err}");
+        }
     }
 
     #[test]

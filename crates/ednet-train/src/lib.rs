@@ -2,6 +2,7 @@
 //!
 //! - [`config`]: the TOML configuration with the paper's defaults.
 //! - [`loss`]: the multi-scale smooth-L1 loss of the paper.
+//! - [`photometric`]: the self-supervised photometric loss, for pairs without ground truth.
 //! - [`schedule`]: the AANet multi-step learning-rate schedule and the constant schedule.
 //! - [`optim`]: Adam (fused on burn-flex) and its constructors.
 //! - [`step`]: one optimisation step (forward, loss, backward, Adam), refusing non-finite losses.
@@ -14,6 +15,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod loss;
 pub mod optim;
+pub mod photometric;
 pub mod plot;
 pub mod progress;
 pub mod run;

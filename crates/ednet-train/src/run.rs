@@ -25,12 +25,12 @@ use ednet_model::EdNet;
 use ednet_model::weights::load_weights;
 
 use crate::checkpoint::{self, BestRecord, CheckpointContents, TrainingState};
-use crate::config::{BestMetric, TrainConfig};
+use crate::config::{BestMetric, LossKind, TrainConfig};
 use crate::optim::adam_with_decay;
 use crate::progress::{Progress, ProgressMode, StepReport};
 pub use crate::run_dir::{BEST, LATEST};
 use crate::run_dir::{MetricsLog, RunDir};
-use crate::step::{StepError, train_step_parallel};
+use crate::step::{StepError, train_step_parallel, train_step_photometric};
 
 /// The evaluation of `ednet-eval` of `model` (in eval mode) on `samples`, full images
 /// padded to 64: pooled metrics, and the official values of `benchmark` when given.
@@ -287,7 +287,14 @@ impl Run {
         write_file_atomically(&dir.config(), config_toml.as_bytes())?;
 
         let train_samples = config.dataset.index(t.split)?;
-        let mut val_samples = config.dataset.index(config.validation.split)?;
+        // A run that never validates needs no validation split (a self-supervised run on a
+        // camera's own pairs may have none).
+        let validates = config.validation.every_epochs > 0 || config.validation.at_start;
+        let mut val_samples = if validates {
+            config.dataset.index(config.validation.split)?
+        } else {
+            Vec::new()
+        };
         if config.validation.max_images > 0 {
             val_samples.truncate(config.validation.max_images);
         }
@@ -405,9 +412,21 @@ impl Run {
                 self.config.train.loss_weights,
                 self.config.model.max_disp as f32,
             );
+            let loss = &self.config.loss;
             let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                ednet_backend::cpu::on_worker(|| {
-                    train_step_parallel(model, optimizer, &batch, weights, max_disp, lr, devices)
+                ednet_backend::cpu::on_worker(|| match loss.kind {
+                    LossKind::Supervised => train_step_parallel(
+                        model, optimizer, &batch, weights, max_disp, lr, devices,
+                    ),
+                    LossKind::Photometric => train_step_photometric(
+                        model,
+                        optimizer,
+                        &batch,
+                        weights,
+                        &loss.photometric(),
+                        lr,
+                        &devices[0],
+                    ),
                 })
             }));
             let (next, loss) = match step {

@@ -8,6 +8,7 @@ use ednet_data::transforms::is_valid_disparity;
 use ednet_model::EdNet;
 
 use crate::loss::{MaskedTarget, ScaleWeights, multiscale_loss};
+use crate::photometric::{PhotometricConstants, photometric_loss, unit_range};
 
 /// Why a step could not be taken.
 #[derive(Debug, thiserror::Error)]
@@ -94,6 +95,35 @@ pub fn train_step(
             (model, Err(error))
         }
     }
+}
+
+/// Takes one step on `batch` with the photometric loss ([`crate::photometric`]): no ground
+/// truth is read. Returns the model (unchanged when the loss is not finite) and the loss.
+pub fn train_step_photometric(
+    model: EdNet,
+    optimizer: &mut ModuleOptimizer,
+    batch: &Batch,
+    weights: ScaleWeights,
+    constants: &PhotometricConstants,
+    lr: f64,
+    device: &Device,
+) -> (EdNet, Result<f64, StepError>) {
+    let (left, right) = batch_views(batch, device);
+    let (left_unit, right_unit) = (unit_range(left.clone()), unit_range(right.clone()));
+    let out = model.forward_multiscale(left, right);
+    let loss = photometric_loss(
+        [out.full, out.half, out.quarter, out.eighth],
+        &left_unit,
+        &right_unit,
+        weights,
+        constants,
+    );
+    let value = f64::from(loss.clone().into_scalar::<f32>());
+    if !value.is_finite() {
+        return (model, Err(step_error(batch, Some(value))));
+    }
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    (optimizer.step(lr, model, grads), Ok(value))
 }
 
 /// The error of a step whose batch had no ground truth (`loss` `None`) or a non-finite loss.

@@ -10,5 +10,6 @@ mod configs;
 mod determinism;
 mod overfit;
 mod parallel;
+mod photometric;
 mod resume;
 mod run;

@@ -1,6 +1,8 @@
 //! `ednet-infer`: the disparity of stereo pairs, at the inputs' exact sizes. One pair
 //! (`--left L.png --right R.png --out PREFIX`), folders (`--left DIR --right DIR --out DIR`)
 //! or globs (`--left 'left/*.png' --right 'right/*.png' --out DIR`), matched by file name.
+//! With a camera's calibration, also depth maps and point clouds; with `--lr-check`, the
+//! right view's disparity and a confidence mask; always a rectification check.
 
 use std::collections::HashMap;
 use std::ffi::OsString;
@@ -14,9 +16,14 @@ use ednet_backend::cli::{BackendArgs, one_of};
 
 use ednet_backend::device::{BackendKind, inference_device};
 use ednet_data::image_io::read_rgb;
+use ednet_eval::camera::depth::PointSelection;
+use ednet_eval::camera::outputs::{CameraOutputs, write_camera_outputs};
+use ednet_eval::camera::{Calibration, LengthUnit, read_calibration};
 use ednet_eval::config::EvalConfig;
+use ednet_eval::consistency::predict_right_disparity;
 use ednet_eval::inference::predict_pair;
 use ednet_eval::predictions::write_prediction;
+use ednet_eval::rectification::{WARN_ABOVE_PX, vertical_offset};
 use ednet_model::weights::load_weights;
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
@@ -24,7 +31,10 @@ use ednet_model::{EdNet, EdNetConfig, Variant};
 ///
 /// Writes PREFIX.pfm (float disparities in pixels, at the input's size), PREFIX.png (KITTI
 /// 16-bit encoding) and PREFIX-color.png (KITTI-style colours, white = --max-disp). With
-/// folders or globs, PREFIX is OUT/<left file stem>.
+/// folders or globs, PREFIX is OUT/<left file stem>. With --calib (or --focal and --baseline):
+/// --depth writes PREFIX-depth.pfm (the baseline's unit) and PREFIX-depth.png (16-bit mm),
+/// --ply writes PREFIX.ply. --lr-check writes PREFIX-right.pfm and PREFIX-confidence.png.
+/// Every pair's vertical offset is checked: above 1 px, a warning.
 #[derive(Parser)]
 #[command(name = "ednet-infer", version)]
 struct Args {
@@ -52,6 +62,102 @@ struct Args {
     /// Backend (default flex) and CPU threads (default one per core).
     #[command(flatten)]
     run_on: BackendArgs,
+    /// The camera, depth and point-cloud options.
+    #[command(flatten)]
+    camera: CameraArgs,
+    /// Writes a JSON report (per pair: files, timing, `vertical_offset_px`, `points`) to
+    /// this path (`-`: standard output).
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// A user's camera and what to make of it.
+#[derive(clap::Args)]
+struct CameraArgs {
+    /// Calibration file: a Middlebury calib.txt, a KITTI calib_cam_to_cam.txt or a KITTI
+    /// object / scene-flow calibration (P2:, P3:), detected from the content.
+    #[arg(long, conflicts_with_all = ["focal", "baseline"])]
+    calib: Option<PathBuf>,
+    /// Focal length in pixels (instead of --calib; needs --baseline).
+    #[arg(long, requires = "baseline")]
+    focal: Option<f64>,
+    /// Baseline, in --baseline-unit (instead of --calib; needs --focal).
+    #[arg(long, requires = "focal")]
+    baseline: Option<f64>,
+    /// The unit of --baseline, and so of the depths: m or mm.
+    #[arg(long, default_value = "m", value_parser = ["m", "mm"], requires = "baseline")]
+    baseline_unit: String,
+    /// Principal point's column in pixels (default: the image centre, (width - 1) / 2).
+    #[arg(long, requires = "focal")]
+    cx: Option<f64>,
+    /// Principal point's row in pixels (default: (height - 1) / 2).
+    #[arg(long, requires = "focal")]
+    cy: Option<f64>,
+    /// Added to every disparity before depth (Middlebury's doffs; default 0).
+    #[arg(long, requires = "focal")]
+    doffs: Option<f64>,
+    /// Write PREFIX-depth.pfm and PREFIX-depth.png (needs a calibration).
+    #[arg(long)]
+    depth: bool,
+    /// Write PREFIX.ply, the points coloured from the left view (needs a calibration).
+    #[arg(long)]
+    ply: bool,
+    /// Leave points deeper than this (the baseline's unit) out of the cloud.
+    #[arg(long, requires = "ply")]
+    max_depth: Option<f64>,
+    /// Every N-th row and column become points.
+    #[arg(long, default_value_t = 1, requires = "ply")]
+    ply_step: usize,
+    /// Left-right check: run the mirrored pair too and mark left pixels whose disparities
+    /// differ by more than T pixels inconsistent (left out of depth and points).
+    #[arg(long, value_name = "T")]
+    lr_check: Option<f32>,
+    /// Fill inconsistent pixels from their background neighbour on the row (PREFIX-filled.pfm,
+    /// which depth and points then use).
+    #[arg(long, requires = "lr_check")]
+    lr_fill: bool,
+}
+
+impl CameraArgs {
+    /// The outputs asked for, checked before any network runs; `first_size` is the first
+    /// pair's size (for --focal's default principal point).
+    fn outputs(&self, first_size: (usize, usize)) -> Result<CameraOutputs> {
+        let calibration = match (&self.calib, self.focal, self.baseline) {
+            (Some(path), _, _) => Some(read_calibration(path)?),
+            (None, Some(focal), Some(baseline)) => Some(Calibration::given(
+                focal,
+                baseline,
+                LengthUnit::from_symbol(&self.baseline_unit).context("--baseline-unit")?,
+                (self.cx, self.cy),
+                self.doffs,
+                first_size,
+            )?),
+            _ => None,
+        };
+        if (self.depth || self.ply) && calibration.is_none() {
+            bail!("--depth and --ply need the camera: --calib FILE, or --focal F --baseline B");
+        }
+        if let Some(t) = self.lr_check.filter(|t| !(t.is_finite() && *t > 0.0)) {
+            bail!("--lr-check {t}: the threshold must be a positive number of pixels");
+        }
+        if self.ply_step == 0 {
+            bail!("--ply-step 0: the step must be at least 1");
+        }
+        if let Some(z) = self.max_depth.filter(|z| !(z.is_finite() && *z > 0.0)) {
+            bail!("--max-depth {z}: the depth must be positive");
+        }
+        Ok(CameraOutputs {
+            calibration,
+            depth: self.depth,
+            ply: self.ply,
+            selection: PointSelection {
+                step: self.ply_step,
+                max_depth: self.max_depth,
+            },
+            lr_threshold: self.lr_check,
+            lr_fill: self.lr_fill,
+        })
+    }
 }
 
 fn main() -> ExitCode {
@@ -74,25 +180,71 @@ fn run(args: Args) -> Result<()> {
     let config = network_config(&args)?;
     config.validate().map_err(anyhow::Error::msg)?;
     let pairs = stereo_pairs(&args.left, &args.right, &args.out)?;
+    let first_size = match pairs.first() {
+        Some((left, _, _)) if args.camera.focal.is_some() => {
+            let image = read_rgb(left)?;
+            (image.width, image.height)
+        }
+        _ => (0, 0),
+    };
+    let outputs = args.camera.outputs(first_size)?;
     let device = inference_device(backend)?;
     let model = load_weights(EdNet::new(&config, &device), &args.weights)?;
+    let mut reports = Vec::new();
     for (left_path, right_path, prefix) in &pairs {
+        let pair = format!("{} and {}", left_path.display(), right_path.display());
         let left = read_rgb(left_path)?;
         let right = read_rgb(right_path)?;
+        let offset = vertical_offset(&left, &right);
+        if let Some(rows) = offset.filter(|o| o.abs() > WARN_ABOVE_PX) {
+            eprintln!(
+                "ednet-infer: warning: {pair}: the views are {rows:+.1} rows apart vertically \
+                 (above {WARN_ABOVE_PX} px): the pair does not look rectified, and the \
+                 disparities will be wrong"
+            );
+        }
         let start = Instant::now();
-        let disparity = predict_pair(&model, &left, &right, &device)
-            .with_context(|| format!("{} and {}", left_path.display(), right_path.display()))?;
+        let disparity = predict_pair(&model, &left, &right, &device).context(pair.clone())?;
         let elapsed = start.elapsed();
+        let right_disparity = match outputs.lr_threshold {
+            Some(_) => Some(
+                predict_right_disparity(&model, &left, &right, &device).context(pair.clone())?,
+            ),
+            None => None,
+        };
         let files = write_prediction(prefix, &disparity, config.max_disp as f32)?;
+        let camera = write_camera_outputs(
+            prefix,
+            &left,
+            &disparity,
+            right_disparity.as_ref(),
+            &outputs,
+        )?;
+        let mut written = vec![files.pfm, files.png, files.color];
+        written.extend(camera.files);
+        let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
         eprintln!(
-            "{} x {} pair in {:.0} ms on {backend}; wrote {}, {}, {}",
+            "{} x {} pair in {:.0} ms on {backend}; wrote {}",
             disparity.width,
             disparity.height,
             elapsed.as_secs_f64() * 1000.0,
-            files.pfm.display(),
-            files.png.display(),
-            files.color.display()
+            names.join(", ")
         );
+        reports.push(serde_json::json!({
+            "left": left_path.display().to_string(),
+            "right": right_path.display().to_string(),
+            "width": disparity.width,
+            "height": disparity.height,
+            "ms": elapsed.as_secs_f64() * 1000.0,
+            "vertical_offset_px": offset,
+            "points": camera.points,
+            "consistent_fraction": camera.consistent_fraction,
+            "files": names,
+        }));
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&serde_json::json!({ "pairs": reports }))?;
+        ednet_data::fs::write_output(path, &format!("{text}\n"))?;
     }
     Ok(())
 }

@@ -52,10 +52,11 @@ fn input(batch: usize, h: usize, w: usize, seed: u64) -> Tensor<4> {
 }
 
 /// The default variant at a second size, a batch of one (every variant at 64 x 128:
-/// [`crate::variants`]). Ignored on CI: the smoke run's test evaluates its checkpoint on the
-/// GPU at this size, and the training-forward test runs these shapes too.
+/// [`crate::variants`]). Ignored on CI, as are the other 128 x 256 tests (the training
+/// forward, the checkpoint's evaluation): CubeCL tunes each new shape afresh, minutes on
+/// lavapipe, and CI's time budget holds the 64 x 128 ones only.
 #[test]
-#[ignore = "covered on CI by the smoke run's checkpoint evaluation at 128 x 256"]
+#[ignore = "CubeCL tunes the 128 x 256 shapes for minutes on lavapipe; scripts/gpu-check.sh runs it"]
 fn f_predicts_on_the_gpu_what_it_predicts_on_the_cpu_at_128_x_256() {
     let Some(gpu) = gpu() else { return };
     let _turn = one_at_a_time();
@@ -206,8 +207,11 @@ fn batch_norm_agrees<const D: usize>(
 
 /// The training-mode forward (batch statistics) of EDNet-F on the GPU against burn-flex, at
 /// 128 x 256: at 64 x 128 the 1/64-scale batch statistics are taken over two values per
-/// channel, where f32 rounding alone moves the outputs by ~1e-3.
+/// channel, where f32 rounding alone moves the outputs by ~1e-3. Ignored on CI: its shapes
+/// are its own, and tuning them on lavapipe took 19 minutes beside the step test (which
+/// checks the training forward at 64 x 128 through its loss and gradients).
 #[test]
+#[ignore = "CubeCL tunes its 128 x 256 shapes for 19 minutes on lavapipe; scripts/gpu-check.sh runs it"]
 fn the_training_forward_predicts_on_the_gpu_what_it_predicts_on_the_cpu() {
     let Some(gpu) = gpu_or_skip(true) else { return };
     let _turn = one_at_a_time();

@@ -298,17 +298,19 @@ fn assert_checkpoint_agrees_with_the_cpu(run: &Path, gpu: &Device) {
 /// shape again: see the next test): one step, resumed for two more, gives the losses of three
 /// uninterrupted steps (within 1e-5). The second step's loss reads the weights and the data
 /// order that the resume restored, the third also the Adam moments (the second step's update
-/// reads them). Then the checkpoint's evaluation and prediction on the GPU agree with
-/// burn-flex's. Without the matrix-form resize the first step panicked (no bilinear
-/// interpolate backward on CubeCL). The weights themselves are not compared: the GPU does not
+/// reads them). (The checkpoint's evaluation on the GPU: the next test.) Without the
+/// matrix-form resize the first step panicked (no bilinear interpolate backward on CubeCL).
+/// The weights themselves are not compared: the GPU does not
 /// repeat a step to the bit in one process (measured: the two runs' second losses 1.1e-7
 /// apart), the biases of convolutions followed by batch norm have a gradient of pure
 /// rounding, and Adam's step is about the learning rate times its sign, so such a bias moves
 /// the other way (measured: `conv_redir.conv1.bias` 0.48 relative L2 apart after the second
 /// step); the losses do not depend on those biases.
 #[test]
-fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
-    let Some(gpu) = gpu() else { return };
+fn the_smoke_run_trains_and_resumes_on_the_gpu() {
+    if gpu().is_none() {
+        return;
+    }
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let (run, whole) = (dir.path().join("run"), dir.path().join("whole"));
@@ -344,6 +346,21 @@ fn the_smoke_run_trains_resumes_and_evaluates_on_the_gpu() {
             "{got:?} vs {expected:?}"
         );
     }
+}
+
+/// A checkpoint of the smoke run (two steps on burn-flex) evaluated and run on the GPU agrees
+/// with burn-flex ([`assert_checkpoint_agrees_with_the_cpu`]). Ignored on CI: the validation
+/// pairs' 128 x 256 shapes are tuned afresh (minutes on lavapipe).
+#[test]
+#[ignore = "CubeCL tunes the 128 x 256 evaluation shapes for minutes on lavapipe; \
+            scripts/gpu-check.sh runs it"]
+fn a_checkpoint_evaluates_and_predicts_on_the_gpu_as_on_the_cpu() {
+    let Some(gpu) = gpu() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let config = TrainConfig::load(&smoke_config(), &smoke_overrides(2)).unwrap();
+    train(&config, &run, &RunOptions::default()).unwrap();
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     assert_checkpoint_agrees_with_the_cpu(&run, &gpu.inner());
 }
 
