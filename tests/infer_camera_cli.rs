@@ -3,6 +3,7 @@
 //! from the two written disparities, the rectification warning, and the errors.
 
 use std::path::{Path, PathBuf};
+use std::process::Output;
 
 use ednet_data::augment::geometry::shift_rows;
 use ednet_data::disparity::read_disparity;
@@ -103,6 +104,24 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// `ednet-infer` on one pair, on 2 threads, with `extra` arguments.
+fn infer_pair(weights: &str, (left, right): (&str, &str), out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        "--weights",
+        weights,
+        "--left",
+        left,
+        "--right",
+        right,
+        "--out",
+        s(out),
+        "--threads",
+        "2",
+    ];
+    args.extend_from_slice(extra);
+    infer(&args)
+}
+
 #[test]
 fn point_clouds_and_depth_maps_follow_each_calibration_form() {
     let dir = tempfile::tempdir().unwrap();
@@ -126,24 +145,12 @@ fn point_clouds_and_depth_maps_follow_each_calibration_form() {
         std::fs::write(&calib, text).unwrap();
         let prefix = dir.path().join(name);
         let json = dir.path().join(format!("{name}.json"));
-        let o = infer(&[
-            "--weights",
+        let o = infer_pair(
             &weights,
-            "--left",
-            &left,
-            "--right",
-            &right,
-            "--out",
-            s(&prefix),
-            "--calib",
-            s(&calib),
-            "--depth",
-            "--ply",
-            "--json",
-            s(&json),
-            "--threads",
-            "2",
-        ]);
+            (&left, &right),
+            &prefix,
+            &["--calib", s(&calib), "--depth", "--ply", "--json", s(&json)],
+        );
         assert!(
             o.status.success(),
             "{name}: {}",
@@ -210,25 +217,20 @@ fn the_confidence_mask_is_the_check_of_the_two_written_disparities() {
     let dir = tempfile::tempdir().unwrap();
     let (weights, left, right) = setup(dir.path(), 64, 128);
     let prefix = dir.path().join("pair");
-    let o = infer(&[
-        "--weights",
+    let o = infer_pair(
         &weights,
-        "--left",
-        &left,
-        "--right",
-        &right,
-        "--out",
-        s(&prefix),
-        "--lr-check",
-        "1.5",
-        "--focal",
-        "700",
-        "--baseline",
-        "0.5",
-        "--ply",
-        "--threads",
-        "2",
-    ]);
+        (&left, &right),
+        &prefix,
+        &[
+            "--lr-check",
+            "1.5",
+            "--focal",
+            "700",
+            "--baseline",
+            "0.5",
+            "--ply",
+        ],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let left_d = read_disparity(dir.path().join("pair.pfm")).unwrap();
     let right_d = read_disparity(dir.path().join("pair-right.pfm")).unwrap();
@@ -272,20 +274,12 @@ fn a_pair_that_is_not_rectified_is_warned_about() {
     write_rgb_png(&shifted, &moved).unwrap();
     let run = |right: &PathBuf| {
         let json = dir.path().join("report.json");
-        let o = infer(&[
-            "--weights",
+        let o = infer_pair(
             &weights,
-            "--left",
-            s(&left),
-            "--right",
-            s(right),
-            "--out",
-            s(&dir.path().join("p")),
-            "--json",
-            s(&json),
-            "--threads",
-            "2",
-        ]);
+            (s(&left), s(right)),
+            &dir.path().join("p"),
+            &["--json", s(&json)],
+        );
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let report: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();

@@ -179,8 +179,12 @@ pub(crate) fn assert_within_noise(
 /// and its loss is weighted by its share of the valid pixels, exactly 1/2: the halves' sum is
 /// that batch's gradient in f32 too, so every tensor must agree within 1e-5 (relative L2), or
 /// within 5 times the GPU's own run-to-run spread where that is larger. The halves have the
-/// step test's shapes (batch 2, 64 x 128), which the process then has tuned already.
+/// step test's shapes (batch 2, 64 x 128), which the process then has tuned already. Ignored
+/// on CI (about 3 minutes on lavapipe, after the step test): the split itself is tested on
+/// burn-flex (`parallel::` of the integration tests); what this adds is two handles of one
+/// GPU, which `scripts/gpu-check.sh` runs.
 #[test]
+#[ignore = "3 minutes on lavapipe; the split is tested on burn-flex; scripts/gpu-check.sh runs it"]
 fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     let Some(gpu) = gpu() else { return };
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
