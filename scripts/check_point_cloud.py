@@ -75,6 +75,8 @@ def main():
     expected = np.stack([(u - cx) * z / f, (v - cy) * z / f, z], axis=1)
     if len(got) != len(expected):
         sys.exit(f"{len(got)} vertices, {len(expected)} pixels with a depth")
+    if len(got) == 0:
+        sys.exit("no vertex to compare (is --max-depth in the calibration's unit?)")
     error = np.abs(got - expected) / np.maximum(np.abs(expected), 1e-3)
     if error.max() > 1e-5:
         i = int(np.argmax(error.max(axis=1)))

@@ -101,3 +101,87 @@ fn the_photometric_loss_and_its_gradients_equal_pytorch_s() {
         }
     }
 }
+
+/// Four pairs of the tiny dataset as a two-column file list (no ground truth) and a
+/// photometric configuration without validation: 2 epochs of 2 steps on 64 x 64 crops.
+fn photometric_config(dir: &std::path::Path, extra: &[&str]) -> ednet_train::config::TrainConfig {
+    let root =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/tiny-sceneflow");
+    let pairs = [
+        "Driving/frames_finalpass/15mm_focallength/scene_forwards/fast",
+        "Driving/frames_finalpass/35mm_focallength/scene_forwards/fast",
+    ]
+    .iter()
+    .map(|d| format!("{d}/left/0001.png {d}/right/0001.png\n"))
+    .chain(["0006", "0007"].iter().map(|n| {
+        let d = "FlyingThings3D/frames_finalpass/TRAIN/A/0000";
+        format!("{d}/left/{n}.png {d}/right/{n}.png\n")
+    }))
+    .collect::<String>();
+    let list = dir.join("pairs.txt");
+    std::fs::write(&list, pairs).unwrap();
+    let config = dir.join("camera.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[dataset]\nkind = \"list\"\nroot = {root:?}\ntrain = {list:?}\n\n\
+             [train]\nepochs = 2\nbatch_size = 2\ncrop = [64, 64]\nseed = 0\nworkers = 1\n\
+             threads = 2\n\n[loss]\nkind = \"photometric\"\n\n\
+             [schedule]\nkind = \"constant\"\nlr = 1e-4\n\n\
+             [validation]\nevery_epochs = 0\n\n[checkpoint]\nevery_steps = 0\nkeep_last = 0\n"
+        ),
+    )
+    .unwrap();
+    let overrides: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+    ednet_train::config::TrainConfig::load(&config, &overrides).unwrap()
+}
+
+/// What a run wrote that resuming must reproduce: `metrics.jsonl` and the latest weights.
+fn written(run: &std::path::Path) -> (String, Vec<u8>) {
+    let latest = ednet_train::checkpoint::find(&run.join("checkpoints"), "latest").unwrap();
+    (
+        std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(),
+        std::fs::read(latest.join(ednet_model::weights::CHECKPOINT_WEIGHTS_FILE)).unwrap(),
+    )
+}
+
+/// A photometric run on pairs without ground truth (and no validation split) trains, and a
+/// run stopped after 3 of its 4 steps and resumed writes the uninterrupted run's losses and
+/// weights to the bit.
+#[test]
+fn a_photometric_run_without_ground_truth_resumes_exactly() {
+    use ednet_train::run::{Ending, RunOptions, resume_config, train};
+    let dir = tempfile::tempdir().unwrap();
+    let whole = dir.path().join("whole");
+    let summary = train(
+        &photometric_config(dir.path(), &[]),
+        &whole,
+        &RunOptions::default(),
+    )
+    .unwrap();
+    assert_eq!((summary.steps, summary.ending), (4, Ending::Finished));
+    let expected = written(&whole);
+    let losses = expected
+        .0
+        .lines()
+        .filter(|l| l.contains("\"loss\""))
+        .count();
+    assert_eq!(losses, 4, "{}", expected.0);
+
+    let stopped = dir.path().join("stopped");
+    let first = train(
+        &photometric_config(dir.path(), &["train.max_steps=3"]),
+        &stopped,
+        &RunOptions::default(),
+    )
+    .unwrap();
+    assert_eq!((first.steps, first.ending), (3, Ending::StepLimit));
+    let config = resume_config(&stopped, &["train.max_steps=0".to_string()]).unwrap();
+    let options = RunOptions {
+        resume: true,
+        ..RunOptions::default()
+    };
+    let resumed = train(&config, &stopped, &options).unwrap();
+    assert_eq!((resumed.steps, resumed.ending), (4, Ending::Finished));
+    assert!(written(&stopped) == expected, "the resumed run differs");
+}
