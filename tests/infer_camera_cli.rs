@@ -365,3 +365,41 @@ fn bad_camera_arguments_are_refused_before_anything_is_written() {
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
+
+/// Folders of pairs take one calibration for all: each pair gets its depth maps and its
+/// cloud (every pixel with `d + doffs > 0`, at its own size), and the JSON reports each.
+#[test]
+fn one_calibration_serves_every_pair_of_a_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let (weights, _, _) = setup(dir.path(), 64, 64);
+    for (name, (h, w), seed) in [("a.png", (64, 96), 1), ("b.png", (70, 64), 2)] {
+        let pair = ednet_data::synth::render_pair(seed, w, h);
+        write_rgb_png(dir.path().join("left").join(name), &pair.left).unwrap();
+        write_rgb_png(dir.path().join("right").join(name), &pair.right).unwrap();
+    }
+    let calib = dir.path().join("calib.txt");
+    std::fs::write(&calib, MIDDLEBURY).unwrap();
+    let (out, json) = (dir.path().join("out"), dir.path().join("report.json"));
+    let o = infer_pair(
+        &weights,
+        (s(&dir.path().join("left")), s(&dir.path().join("right"))),
+        &out,
+        &["--calib", s(&calib), "--depth", "--ply", "--json", s(&json)],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for (k, (stem, size)) in [("a", (96, 64)), ("b", (64, 70))].into_iter().enumerate() {
+        let disparity = read_disparity(out.join(format!("{stem}.pfm"))).unwrap();
+        let depth = read_disparity(out.join(format!("{stem}-depth.pfm"))).unwrap();
+        assert_eq!((depth.width, depth.height), size);
+        let with_depth = disparity
+            .data
+            .iter()
+            .filter(|&&d| d + 131.111 > 0.0)
+            .count();
+        let points = read_ply(&out.join(format!("{stem}.ply"))).len();
+        assert_eq!(points, with_depth, "{stem}");
+        assert_eq!(report["pairs"][k]["points"].as_u64(), Some(points as u64));
+    }
+}
