@@ -302,3 +302,68 @@ fn a_checkpoint_directory_brings_its_own_network_configuration() {
         }
     }
 }
+
+/// A folder run reads each pair ahead of the network: every frame's prediction is the one
+/// the library gives for that frame, a bad frame stops the run with its name after the
+/// earlier frames' outputs are written, and the run reports its speed.
+#[test]
+fn a_stream_of_pairs_is_predicted_in_order_and_reports_its_speed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (weights, _, _) = setup(dir.path(), 64, 64);
+    let predictor =
+        ednet_eval::Predictor::load(&weights, ednet_backend::device::BackendKind::Flex).unwrap();
+    let (left_dir, right_dir) = (dir.path().join("left"), dir.path().join("right"));
+    let mut expected = Vec::new();
+    for (i, name) in ["a", "b", "c"].iter().enumerate() {
+        let pair = render_pair(10 + i as u64, 64, 64);
+        write_rgb_png(left_dir.join(format!("{name}.png")), &pair.left).unwrap();
+        write_rgb_png(right_dir.join(format!("{name}.png")), &pair.right).unwrap();
+        expected.push(predictor.predict(&pair.left, &pair.right).unwrap());
+    }
+    let run = |out: &str| {
+        let json = dir.path().join(format!("{out}.json"));
+        let o = infer(&[
+            "--weights",
+            &weights,
+            "--left",
+            left_dir.to_str().unwrap(),
+            "--right",
+            right_dir.to_str().unwrap(),
+            "--out",
+            dir.path().join(out).to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        (o, json)
+    };
+    let (o, json) = run("all");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    for (name, want) in ["a", "b", "c"].iter().zip(&expected) {
+        let got = read_disparity(dir.path().join(format!("all/{name}.pfm"))).unwrap();
+        assert_eq!(&got.data, &want.map().data, "{name}");
+    }
+    assert!(
+        err.contains("3 pairs in ") && err.contains("pairs per second"),
+        "{err}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let summary = &report["summary"];
+    assert_eq!(summary["pairs"], 3);
+    let per_pair = summary["mean_ms_per_pair"].as_f64().unwrap();
+    let network = summary["mean_network_ms_per_pair"].as_f64().unwrap();
+    let seconds = summary["seconds"].as_f64().unwrap();
+    assert!(network > 0.0 && network <= per_pair, "{summary}");
+    let rate = summary["pairs_per_second"].as_f64().unwrap();
+    assert!((rate * seconds - 3.0).abs() < 1e-9, "{summary}");
+    // A corrupt second frame: the first frame's outputs are written, the run names the file.
+    std::fs::write(left_dir.join("b.png"), b"\x89PNG\r\n\x1a\n truncated").unwrap();
+    let (o, _) = run("broken");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "a corrupt frame was accepted");
+    assert!(err.contains("b.png"), "{err}");
+    let first = read_disparity(dir.path().join("broken/a.pfm")).unwrap();
+    assert_eq!(first.data, expected[0].map().data);
+    assert!(!dir.path().join("broken/c.pfm").exists());
+}

@@ -80,11 +80,12 @@ pub fn predict_pair(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use ednet_model::EdNetConfig;
 
-    fn image(width: usize, height: usize, seed: u8) -> RgbImage {
+    /// A `width x height` test image of arbitrary but fixed colours.
+    pub(crate) fn image(width: usize, height: usize, seed: u8) -> RgbImage {
         RgbImage {
             width,
             height,

@@ -9,8 +9,11 @@
 //! - [`colormap`]: KITTI-style disparity colouring.
 //! - [`predictions`]: writing a prediction as PFM, KITTI 16-bit PNG and colour PNG.
 //! - [`config`]: the `[dataset]` and `[model]` of a training configuration.
+//! - [`predictor`]: the entry point for Rust programs: [`Predictor::load`] a network, then
+//!   [`Predictor::predict`] pairs; [`Disparity::depth`] and [`Disparity::point_cloud`].
 //! - [`inference`]: a stereo pair of any size through the network (normalise, pad to 64,
 //!   predict, crop back).
+//! - [`progress`]: the binaries' progress bar.
 //! - [`camera`]: a user's own camera: calibration files, depth maps and point clouds.
 //! - [`consistency`]: the right view's disparity and the left-right consistency check.
 //! - [`rectification`]: the vertical offset between a pair's views.
@@ -24,7 +27,11 @@ pub mod evaluate;
 pub mod inference;
 pub mod metrics;
 pub mod predictions;
+pub mod predictor;
+pub mod progress;
 pub mod rectification;
 pub mod report;
 pub mod submission;
 pub mod visualize;
+
+pub use predictor::{Disparity, Predictor, PredictorError};

@@ -17,20 +17,20 @@ use std::process::ExitCode;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use ednet_backend::cli::{BackendArgs, one_of};
-use indicatif::{ProgressBar, ProgressStyle};
 
-use ednet_backend::device::{BackendKind, inference_device};
+use ednet_backend::device::BackendKind;
 use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, MiddleburyResolution, Split};
 use ednet_data::fs::write_output;
+use ednet_eval::Predictor;
 use ednet_eval::config::EvalConfig;
 use ednet_eval::devkit::{Benchmark, benchmark_of};
 use ednet_eval::evaluate::{
     ModelEvalOptions, evaluate_benchmark_predictions, evaluate_model, evaluate_predictions,
 };
+use ednet_eval::progress::bar;
 use ednet_eval::report::EvalReport;
 use ednet_eval::submission::write_submission;
-use ednet_model::weights::load_weights;
-use ednet_model::{EdNet, EdNetConfig};
+use ednet_model::EdNetConfig;
 
 /// Evaluate EDNet checkpoints or saved predictions with the Scene Flow metrics (EPE,
 /// bad 1 px, bad 3 px, D1-all on valid pixels 0 < gt < max_disp, pooled over images) and,
@@ -111,19 +111,6 @@ fn main() -> ExitCode {
     }
 }
 
-fn bar(len: usize) -> ProgressBar {
-    if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len as u64);
-    bar.set_style(
-        ProgressStyle::with_template("[{bar:30}] {pos}/{len} images, {per_sec}, eta {eta} {msg}")
-            .expect("a valid template")
-            .progress_chars("=> "),
-    );
-    bar
-}
-
 fn write_outputs(report: &EvalReport, args: &Args) -> Result<()> {
     let to_stdout = |p: &Option<PathBuf>| p.as_ref().is_some_and(|p| p.as_os_str() == "-");
     if !to_stdout(&args.json) && !to_stdout(&args.csv) {
@@ -152,9 +139,13 @@ fn eval_config(args: &Args, checkpoint: &Path) -> Result<EvalConfig> {
     Ok(EvalConfig::load(&path)?)
 }
 
-fn load_model(checkpoint: &Path, config: &EdNetConfig, backend: BackendKind) -> Result<EdNet> {
-    let device = inference_device(backend)?;
-    load_weights(EdNet::new(config, &device), checkpoint)
+/// The network of `checkpoint` as `config` describes it, on `backend`.
+fn load_predictor(
+    checkpoint: &Path,
+    config: &EdNetConfig,
+    backend: BackendKind,
+) -> Result<Predictor> {
+    Predictor::load_network(checkpoint, config, backend)
         .with_context(|| format!("--checkpoint {}", checkpoint.display()))
 }
 
@@ -204,7 +195,6 @@ fn run(args: Args) -> Result<()> {
             "give --checkpoint PATH (with --config or --submit), or --pred DIR with --gt DIR or --dataset NAME --root ROOT"
         );
     };
-    let device = inference_device(backend)?;
     if let Some(benchmark) = &args.submit {
         let benchmark: Benchmark = benchmark.parse().map_err(anyhow::Error::msg)?;
         let root = args.root.clone().expect("clap requires --root");
@@ -216,7 +206,7 @@ fn run(args: Args) -> Result<()> {
             }
             None => EdNetConfig::default(),
         };
-        let model = load_model(&checkpoint, &model_config, backend)?;
+        let predictor = load_predictor(&checkpoint, &model_config, backend)?;
         if !benchmark.is_kitti() {
             bail!(
                 "--submit {}: only kitti2015 and kitti2012 have a submission layout here",
@@ -224,10 +214,15 @@ fn run(args: Args) -> Result<()> {
             );
         }
         let samples = benchmark_dataset(benchmark, root, None).index(Split::Test)?;
-        let progress = bar(samples.len());
-        let written = write_submission(&model, &samples, benchmark, &out, &device, |_| {
-            progress.inc(1)
-        })?;
+        let progress = bar(samples.len(), "images");
+        let written = write_submission(
+            predictor.model(),
+            &samples,
+            benchmark,
+            &out,
+            predictor.device(),
+            |_| progress.inc(1),
+        )?;
         progress.finish_and_clear();
         println!(
             "wrote {} predictions under {} (zip its contents for the benchmark)",
@@ -241,22 +236,28 @@ fn run(args: Args) -> Result<()> {
     if args.max_images > 0 {
         samples.truncate(args.max_images);
     }
-    let model = load_model(&checkpoint, &config.model, backend)?;
+    let predictor = load_predictor(&checkpoint, &config.model, backend)?;
     let max_disp = args.max_disp.unwrap_or(config.model.max_disp) as f32;
     if args.visualize > 0 {
         std::fs::create_dir_all(&args.vis_dir)
             .with_context(|| format!("{}", args.vis_dir.display()))?;
     }
-    let progress = bar(samples.len());
+    let progress = bar(samples.len(), "images");
     let options = ModelEvalOptions {
         max_disp,
         benchmark: benchmark_of(&config.dataset),
         visualize: (args.visualize > 0).then_some((args.vis_dir.as_path(), args.visualize)),
     };
-    let report = evaluate_model(&model, &samples, &device, &options, |r| {
-        progress.set_message(r.name.clone());
-        progress.inc(1);
-    })?;
+    let report = evaluate_model(
+        predictor.model(),
+        &samples,
+        predictor.device(),
+        &options,
+        |r| {
+            progress.set_message(r.name.clone());
+            progress.inc(1);
+        },
+    )?;
     progress.finish_and_clear();
     write_outputs(&report, &args)
 }

@@ -8,24 +8,23 @@ use std::collections::HashMap;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use ednet_backend::cli::{BackendArgs, one_of};
 
-use ednet_backend::device::{BackendKind, inference_device};
-use ednet_data::image_io::read_rgb;
+use ednet_backend::device::BackendKind;
+use ednet_data::image_io::{RgbImage, read_rgb};
 use ednet_eval::camera::depth::PointSelection;
 use ednet_eval::camera::outputs::{CameraOutputs, write_camera_outputs};
 use ednet_eval::camera::{Calibration, LengthUnit, read_calibration};
-use ednet_eval::config::EvalConfig;
-use ednet_eval::consistency::predict_right_disparity;
-use ednet_eval::inference::predict_pair;
 use ednet_eval::predictions::write_prediction;
+use ednet_eval::predictor::{Disparity, NetworkChoice, Predictor};
+use ednet_eval::progress::bar;
 use ednet_eval::rectification::{WARN_ABOVE_PX, vertical_offset};
-use ednet_model::weights::load_weights;
-use ednet_model::{EdNet, EdNetConfig, Variant};
+use ednet_model::Variant;
 
 /// Predict the left disparity of rectified stereo pairs with EDNet.
 ///
@@ -177,107 +176,199 @@ fn run(args: Args) -> Result<()> {
         .configure_cpu(0)
         .context("setting the number of threads")?;
     let backend = args.run_on.backend_or(BackendKind::Flex);
-    let config = network_config(&args)?;
+    let choice = NetworkChoice {
+        variant: args.variant,
+        max_disp: args.max_disp,
+    };
+    let config = choice.resolve(&args.weights)?;
     config.validate().map_err(anyhow::Error::msg)?;
     let pairs = stereo_pairs(&args.left, &args.right, &args.out)?;
     let first_size = match pairs.first() {
-        Some((left, _, _)) if args.camera.focal.is_some() => {
-            let image = read_rgb(left)?;
+        Some(pair) if args.camera.focal.is_some() => {
+            let image = read_rgb(&pair.left)?;
             (image.width, image.height)
         }
         _ => (0, 0),
     };
     let outputs = args.camera.outputs(first_size)?;
-    let device = inference_device(backend)?;
-    let model = load_weights(EdNet::new(&config, &device), &args.weights)?;
-    let mut reports = Vec::new();
-    for (left_path, right_path, prefix) in &pairs {
-        let pair = format!("{} and {}", left_path.display(), right_path.display());
-        let left = read_rgb(left_path)?;
-        let right = read_rgb(right_path)?;
-        let offset = vertical_offset(&left, &right);
-        if let Some(rows) = offset.filter(|o| o.abs() > WARN_ABOVE_PX) {
-            eprintln!(
-                "ednet-infer: warning: {pair}: the views are {rows:+.1} rows apart vertically \
-                 (above {WARN_ABOVE_PX} px): the pair does not look rectified, and the \
-                 disparities will be wrong"
-            );
+    let predictor = Predictor::load_network(&args.weights, &config, backend)?;
+    let progress = bar(pairs.len(), "pairs");
+    let started = Instant::now();
+    let mut reports = Vec::with_capacity(pairs.len());
+    let mut network = Duration::ZERO;
+    // The next pair is read and decoded on its own thread while the network runs.
+    std::thread::scope(|scope| -> Result<()> {
+        for (pair, views) in pairs.iter().zip(read_ahead(scope, &pairs)) {
+            let (left, right) = views?;
+            let done = run_pair(&predictor, pair, &left, &right, &outputs, backend)?;
+            network += done.network;
+            progress.suspend(|| done.lines.iter().for_each(|line| eprintln!("{line}")));
+            progress.inc(1);
+            reports.push(done.report);
         }
-        let start = Instant::now();
-        let disparity = predict_pair(&model, &left, &right, &device).context(pair.clone())?;
-        let elapsed = start.elapsed();
-        let right_disparity = match outputs.lr_threshold {
-            Some(_) => Some(
-                predict_right_disparity(&model, &left, &right, &device).context(pair.clone())?,
-            ),
-            None => None,
-        };
-        let files = write_prediction(prefix, &disparity, config.max_disp as f32)?;
-        let camera = write_camera_outputs(
-            prefix,
-            &left,
-            &disparity,
-            right_disparity.as_ref(),
-            &outputs,
-        )?;
-        let mut written = vec![files.pfm, files.png, files.color];
-        written.extend(camera.files);
-        let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
-        eprintln!(
-            "{} x {} pair in {:.0} ms on {backend}; wrote {}",
-            disparity.width,
-            disparity.height,
-            elapsed.as_secs_f64() * 1000.0,
-            names.join(", ")
-        );
-        reports.push(serde_json::json!({
-            "left": left_path.display().to_string(),
-            "right": right_path.display().to_string(),
-            "width": disparity.width,
-            "height": disparity.height,
-            "ms": elapsed.as_secs_f64() * 1000.0,
-            "vertical_offset_px": offset,
-            "points": camera.points,
-            "consistent_fraction": camera.consistent_fraction,
-            "files": names,
-        }));
-    }
+        Ok(())
+    })?;
+    progress.finish_and_clear();
+    let throughput = Throughput::of(pairs.len(), started.elapsed(), network);
+    eprintln!("{}", throughput.line(backend));
     if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({ "pairs": reports }))?;
+        let report = serde_json::json!({ "pairs": reports, "summary": throughput.to_json() });
+        let text = serde_json::to_string_pretty(&report)?;
         ednet_data::fs::write_output(path, &format!("{text}\n"))?;
     }
     Ok(())
 }
 
-/// The network to build: a checkpoint directory's recorded `[model]` (variant, `max_disp`,
-/// `error_maps_at`), else the defaults; `--variant` / `--max-disp` override the defaults but
-/// must agree with a checkpoint's own values.
-fn network_config(args: &Args) -> Result<EdNetConfig> {
-    let recorded = args.weights.join("config.toml");
-    if !(args.weights.is_dir() && recorded.is_file()) {
-        return Ok(EdNetConfig {
-            variant: args.variant.unwrap_or_default(),
-            max_disp: args.max_disp.unwrap_or(192),
-            ..EdNetConfig::default()
-        });
+/// One pair to run: its views and where its outputs go.
+struct PairPaths {
+    left: PathBuf,
+    right: PathBuf,
+    /// Output prefix (`PREFIX.pfm`, ...).
+    prefix: PathBuf,
+}
+
+/// The decoded views of every pair in order, each read on a thread of `scope` while the
+/// caller works on the one before (one pair ahead). The reader stops when the receiver is
+/// dropped.
+fn read_ahead<'scope>(
+    scope: &'scope std::thread::Scope<'scope, '_>,
+    pairs: &'scope [PairPaths],
+) -> mpsc::IntoIter<Result<(RgbImage, RgbImage)>> {
+    let (sender, receiver) = mpsc::sync_channel(1);
+    scope.spawn(move || {
+        for pair in pairs {
+            let views = read_rgb(&pair.left)
+                .and_then(|left| Ok((left, read_rgb(&pair.right)?)))
+                .map_err(anyhow::Error::from);
+            if sender.send(views).is_err() {
+                break;
+            }
+        }
+    });
+    receiver.into_iter()
+}
+
+/// What running one pair gave.
+struct PairDone {
+    /// The pair's entry of the JSON report.
+    report: serde_json::Value,
+    /// The pair's lines for stderr (a rectification warning, then what was written).
+    lines: Vec<String>,
+    /// Time in the network (both directions with --lr-check).
+    network: Duration,
+}
+
+/// Predicts one pair and writes its outputs.
+fn run_pair(
+    predictor: &Predictor,
+    pair: &PairPaths,
+    left: &RgbImage,
+    right: &RgbImage,
+    outputs: &CameraOutputs,
+    backend: BackendKind,
+) -> Result<PairDone> {
+    let name = format!("{} and {}", pair.left.display(), pair.right.display());
+    let offset = vertical_offset(left, right);
+    let warning = offset.filter(|o| o.abs() > WARN_ABOVE_PX).map(|rows| {
+        format!(
+            "ednet-infer: warning: {name}: the views are {rows:+.1} rows apart vertically \
+             (above {WARN_ABOVE_PX} px): the pair does not look rectified, and the \
+             disparities will be wrong"
+        )
+    });
+    let start = Instant::now();
+    let disparity = predictor.predict(left, right).context(name.clone())?;
+    let elapsed = start.elapsed();
+    let right_disparity = match outputs.lr_threshold {
+        Some(_) => Some(predictor.predict_right(left, right).context(name)?),
+        None => None,
+    };
+    let network = start.elapsed();
+    let max_disp = predictor.config().max_disp as f32;
+    let files = write_prediction(&pair.prefix, disparity.map(), max_disp)?;
+    let camera = write_camera_outputs(
+        &pair.prefix,
+        left,
+        disparity.map(),
+        right_disparity.as_ref().map(Disparity::map),
+        outputs,
+    )?;
+    let mut written = vec![files.pfm, files.png, files.color];
+    written.extend(camera.files);
+    let names: Vec<String> = written.iter().map(|p| p.display().to_string()).collect();
+    let done = format!(
+        "{} x {} pair in {:.0} ms on {backend}; wrote {}",
+        disparity.width(),
+        disparity.height(),
+        elapsed.as_secs_f64() * 1000.0,
+        names.join(", ")
+    );
+    let report = serde_json::json!({
+        "left": pair.left.display().to_string(),
+        "right": pair.right.display().to_string(),
+        "width": disparity.width(),
+        "height": disparity.height(),
+        "ms": elapsed.as_secs_f64() * 1000.0,
+        "vertical_offset_px": offset,
+        "points": camera.points,
+        "consistent_fraction": camera.consistent_fraction,
+        "files": names,
+    });
+    let lines = warning.into_iter().chain([done]).collect();
+    Ok(PairDone {
+        report,
+        lines,
+        network,
+    })
+}
+
+/// A run's speed: pairs per second from the first read to the last write, and the mean time
+/// per pair, all of it and the network's part.
+struct Throughput {
+    pairs: usize,
+    seconds: f64,
+    network_seconds: f64,
+}
+
+impl Throughput {
+    fn of(pairs: usize, wall: Duration, network: Duration) -> Self {
+        Self {
+            pairs,
+            seconds: wall.as_secs_f64(),
+            network_seconds: network.as_secs_f64(),
+        }
     }
-    let config = EvalConfig::load(&recorded)?.model;
-    if let Some(v) = args.variant.filter(|&v| v != config.variant) {
-        bail!(
-            "--variant {} contradicts the checkpoint: {} records model.variant = {:?}",
-            v.name(),
-            recorded.display(),
-            config.variant.name()
-        );
+
+    fn mean_ms(&self, seconds: f64) -> f64 {
+        1000.0 * seconds / self.pairs.max(1) as f64
     }
-    if let Some(m) = args.max_disp.filter(|&m| m != config.max_disp) {
-        bail!(
-            "--max-disp {m} contradicts the checkpoint: {} records model.max_disp = {}",
-            recorded.display(),
-            config.max_disp
-        );
+
+    fn pairs_per_second(&self) -> f64 {
+        self.pairs as f64 / self.seconds.max(f64::MIN_POSITIVE)
     }
-    Ok(config)
+
+    fn line(&self, backend: BackendKind) -> String {
+        let plural = if self.pairs == 1 { "" } else { "s" };
+        format!(
+            "{} pair{plural} in {:.2} s on {backend}: {:.2} pairs per second, {:.0} ms per pair \
+             ({:.0} ms in the network)",
+            self.pairs,
+            self.seconds,
+            self.pairs_per_second(),
+            self.mean_ms(self.seconds),
+            self.mean_ms(self.network_seconds)
+        )
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "pairs": self.pairs,
+            "seconds": self.seconds,
+            "pairs_per_second": self.pairs_per_second(),
+            "mean_ms_per_pair": self.mean_ms(self.seconds),
+            "mean_network_ms_per_pair": self.mean_ms(self.network_seconds),
+        })
+    }
 }
 
 fn is_glob(pattern: &str) -> bool {
@@ -314,11 +405,15 @@ fn image_files(spec: &str) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// `(left, right, output prefix)` of every pair to run.
-fn stereo_pairs(left: &str, right: &str, out: &Path) -> Result<Vec<(PathBuf, PathBuf, PathBuf)>> {
+/// Every pair to run.
+fn stereo_pairs(left: &str, right: &str, out: &Path) -> Result<Vec<PairPaths>> {
     let single = !Path::new(left).is_dir() && !is_glob(left);
     if single {
-        return Ok(vec![(left.into(), right.into(), out.to_path_buf())]);
+        return Ok(vec![PairPaths {
+            left: left.into(),
+            right: right.into(),
+            prefix: out.to_path_buf(),
+        }]);
     }
     let rights: HashMap<OsString, PathBuf> = image_files(right)?
         .into_iter()
@@ -332,7 +427,11 @@ fn stereo_pairs(left: &str, right: &str, out: &Path) -> Result<Vec<(PathBuf, Pat
                 format!("{}: no right view of the same name in {right}", l.display())
             })?;
             let stem = l.file_stem().context("a file stem")?;
-            Ok((l.clone(), r.clone(), out.join(stem)))
+            Ok(PairPaths {
+                left: l.clone(),
+                right: r.clone(),
+                prefix: out.join(stem),
+            })
         })
         .collect()
 }

@@ -10,13 +10,17 @@ use ednet_data::image_io::{RgbImage, write_gray16_png};
 
 use super::calibration::Calibration;
 
+/// A map of depths in a calibration's unit, `+inf` where a pixel has none (the same grid as
+/// a disparity map).
+pub type DepthMap = DisparityMap;
+
 /// The depth of every pixel of `disparity`, in the calibration's unit; pixels that are not
 /// `valid` (`None`: every pixel is) or whose `d + doffs <= 0` are `+inf`.
 pub fn depth_map(
     disparity: &DisparityMap,
     calibration: &Calibration,
     valid: Option<&[bool]>,
-) -> DisparityMap {
+) -> DepthMap {
     let data = disparity
         .data
         .iter()
