@@ -6,7 +6,7 @@
 # file: each runtime's agreement with ednet-infer (relative L2) and its median time.
 #
 #   cargo build --release && pip install onnx onnxruntime openvino pillow numpy
-#   scripts/onnx_deploy_check.sh [ROUNDS]      # HEIGHT=384 WIDTH=1280 THREADS=2 by default
+#   scripts/onnx_deploy_check.sh [ROUNDS]   # HEIGHT=384 WIDTH=1280 THREADS=2 BIN=target/release
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
@@ -14,7 +14,7 @@ height=${HEIGHT:-384}
 width=${WIDTH:-1280}
 threads=${THREADS:-2}
 work=${WORK:-$(mktemp -d)}
-bin=target/release
+bin=${BIN:-target/release}
 weights=${WEIGHTS:-}
 if [ -z "$weights" ]; then
     "$bin/ednet-train" --config configs/smoke.toml --out "$work/smoke" --progress quiet
