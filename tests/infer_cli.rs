@@ -305,7 +305,8 @@ fn a_checkpoint_directory_brings_its_own_network_configuration() {
 
 /// A folder run reads each pair ahead of the network: every frame's prediction is the one
 /// the library gives for that frame, a bad frame stops the run with its name after the
-/// earlier frames' outputs are written, and the run reports its speed.
+/// earlier frames' outputs (and the JSON report of them) are written, and the run reports
+/// its speed.
 #[test]
 fn a_stream_of_pairs_is_predicted_in_order_and_reports_its_speed() {
     let dir = tempfile::tempdir().unwrap();
@@ -359,10 +360,19 @@ fn a_stream_of_pairs_is_predicted_in_order_and_reports_its_speed() {
     assert!((rate * seconds - 3.0).abs() < 1e-9, "{summary}");
     // A corrupt second frame: the first frame's outputs are written, the run names the file.
     std::fs::write(left_dir.join("b.png"), b"\x89PNG\r\n\x1a\n truncated").unwrap();
-    let (o, _) = run("broken");
+    let (o, json) = run("broken");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "a corrupt frame was accepted");
     assert!(err.contains("b.png"), "{err}");
+    // The report keeps the frame that was written and says why the run stopped.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["pairs"].as_array().unwrap().len(), 1, "{report}");
+    assert_eq!(report["summary"]["pairs"], 1);
+    assert!(
+        report["error"].as_str().unwrap().contains("b.png"),
+        "{report}"
+    );
     let first = read_disparity(dir.path().join("broken/a.pfm")).unwrap();
     assert_eq!(first.data, expected[0].map().data);
     assert!(!dir.path().join("broken/c.pfm").exists());

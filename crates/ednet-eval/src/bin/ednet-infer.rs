@@ -197,7 +197,7 @@ fn run(args: Args) -> Result<()> {
     let mut reports = Vec::with_capacity(pairs.len());
     let mut network = Duration::ZERO;
     // The next pair is read and decoded on its own thread while the network runs.
-    std::thread::scope(|scope| -> Result<()> {
+    let outcome = std::thread::scope(|scope| -> Result<()> {
         for (pair, views) in pairs.iter().zip(read_ahead(scope, &pairs)) {
             let (left, right) = views?;
             let done = run_pair(&predictor, pair, &left, &right, &outputs, backend)?;
@@ -207,16 +207,22 @@ fn run(args: Args) -> Result<()> {
             reports.push(done.report);
         }
         Ok(())
-    })?;
+    });
     progress.finish_and_clear();
-    let throughput = Throughput::of(pairs.len(), started.elapsed(), network);
-    eprintln!("{}", throughput.line(backend));
+    let throughput = Throughput::of(reports.len(), started.elapsed(), network);
+    if outcome.is_ok() {
+        eprintln!("{}", throughput.line(backend));
+    }
+    // A run stopped by a bad pair still reports the pairs it wrote, and why it stopped.
     if let Some(path) = &args.json {
-        let report = serde_json::json!({ "pairs": reports, "summary": throughput.to_json() });
+        let mut report = serde_json::json!({ "pairs": reports, "summary": throughput.to_json() });
+        if let Err(e) = &outcome {
+            report["error"] = serde_json::json!(format!("{e:#}"));
+        }
         let text = serde_json::to_string_pretty(&report)?;
         ednet_data::fs::write_output(path, &format!("{text}\n"))?;
     }
-    Ok(())
+    outcome
 }
 
 /// One pair to run: its views and where its outputs go.
