@@ -9,8 +9,8 @@
 
 mod support;
 
-use ednet_backend::kernels::weight_grad::ConvGeometry;
-use ednet_backend::kernels::{conv_forward, weight_grad, winograd};
+use ednet_backend::kernels::conv::ConvGeometry;
+use ednet_backend::kernels::conv::{forward as conv_forward, weight_grad, winograd};
 use support::{Args, compare, values};
 
 /// A layer: name, input and output channels, and its scale (1 / 2^scale of the input).

@@ -14,8 +14,8 @@ use burn::backend::ops::ModuleOps;
 use burn::tensor::TensorData;
 use burn::tensor::ops::ConvTransposeOptions;
 use burn_flex::FlexTensor;
-use ednet_backend::kernels::conv_adjoint::conv_adjoint;
-use ednet_backend::kernels::weight_grad::ConvGeometry;
+use ednet_backend::kernels::conv::ConvGeometry;
+use ednet_backend::kernels::conv::adjoint::conv_adjoint;
 use support::{Args, compare, values};
 
 /// A map as the adjoint of a stride-2 convolution: name, the convolution's input and output

@@ -1,20 +1,20 @@
 //! The squeezed volume's 3-D convolutions, im2col against depth slices unfolded once
-//! (`kernels::depth_slices`), alternating round by round.
+//! (`kernels::conv::depth_slices`), alternating round by round.
 //!
 //! `cargo bench --workspace --bench volume -- [ROUNDS [HEIGHT WIDTH]] [NAME...]`: the layers
 //! at an image of HEIGHT x WIDTH (default 320 x 640, the training crop), batch 1.
 
 mod support;
 
-use ednet_backend::kernels::weight_grad::ConvGeometry;
-use ednet_backend::kernels::{conv_forward, depth_slices, weight_grad};
+use ednet_backend::kernels::conv::ConvGeometry;
+use ednet_backend::kernels::conv::{depth_slices, forward as conv_forward, weight_grad};
 use support::{Args, compare, values};
 
 /// Disparity levels of the squeezed volume (at 1/8 resolution).
 const LEVELS: usize = 24;
 
 /// (name, input channels, output channels): the 3 x 3 x 3 layers after the first, which
-/// `kernels::volume_conv` computes without the volume; the last one's input gradient is a
+/// `kernels::volume::concatenation` computes without the volume; the last one's input gradient is a
 /// 1 -> 32 convolution.
 const LAYERS: [(&str, usize, usize); 3] = [
     ("conv3d.block2", 32, 32),

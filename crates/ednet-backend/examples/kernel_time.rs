@@ -11,8 +11,8 @@
 
 use std::time::Instant;
 
-use ednet_backend::kernels::weight_grad::ConvGeometry;
-use ednet_backend::kernels::{conv_forward, weight_grad, winograd};
+use ednet_backend::kernels::conv::ConvGeometry;
+use ednet_backend::kernels::conv::{forward as conv_forward, weight_grad, winograd};
 
 const USAGE: &str = "usage: kernel_time KERNEL CI CO H W CALLS (KERNEL: winograd-forward, \
                      winograd-weight-grad, im2col-forward or im2col-weight-grad)";

@@ -14,16 +14,21 @@
 
 /// Makes the calling thread flush subnormal floats to zero (x86-64: the MXCSR FTZ and DAZ
 /// bits; a no-op on other architectures).
-#[allow(deprecated)]
 pub fn flush_denormals() {
     #[cfg(target_arch = "x86_64")]
     {
-        use std::arch::x86_64::{_mm_getcsr, _mm_setcsr};
         const FLUSH_TO_ZERO: u32 = 1 << 15;
         const DENORMALS_ARE_ZERO: u32 = 1 << 6;
-        // SAFETY: SSE is part of x86-64; setting FTZ and DAZ only changes how subnormal
-        // floats are rounded on this thread.
-        unsafe { _mm_setcsr(_mm_getcsr() | FLUSH_TO_ZERO | DENORMALS_ARE_ZERO) };
+        let mut csr: u32 = 0;
+        // SAFETY: SSE is part of x86-64. `stmxcsr` stores the register into `csr` and `ldmxcsr`
+        // loads it back with FTZ and DAZ set, which changes only how this thread's arithmetic
+        // treats subnormal floats (inline assembly, as the docs of the deprecated
+        // `_mm_setcsr` advise).
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack, preserves_flags));
+            csr |= FLUSH_TO_ZERO | DENORMALS_ARE_ZERO;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, preserves_flags));
+        }
     }
 }
 

@@ -1,5 +1,5 @@
 //! The optimiser of the paper: Adam with PyTorch's epsilon, with the fused update of
-//! [`ednet_backend::kernels::adam`] on burn-flex.
+//! [`ednet_backend::kernels::pointwise::adam`] on burn-flex.
 //!
 //! Same hyper-parameters, same arithmetic and the same state as Burn's Adam (so checkpointed
 //! optimiser state is interchangeable); with weight decay, or on other backends, each step is
@@ -9,7 +9,7 @@ use burn::optim::{
     Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
 };
 use burn::tensor::{Device, Tensor};
-use ednet_backend::kernels::adam::{AdamStep, Unfused, fused_adam};
+use ednet_backend::kernels::pointwise::adam::{AdamStep, Unfused, fused_adam};
 
 /// Adam with PyTorch's epsilon (1e-8) and no weight decay, as the paper trains (beta1 0.9,
 /// beta2 0.999).

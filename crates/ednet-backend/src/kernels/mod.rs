@@ -4,37 +4,22 @@
 //! kernel is the whole output gradient, which burn-flex runs slowly (about 45 % of a training
 //! step). The convolutions here compute exactly what `burn::tensor::module::conv2d` (and
 //! `conv3d`, `conv_transpose2d`) computes; on burn-flex f32 tensors they run im2col + matrix
-//! products ([`conv_forward`]), and on autodiff burn-flex tensors they record an operation
+//! products ([`conv::forward`]), and on autodiff burn-flex tensors they record an operation
 //! whose backward computes the weight gradient as tiled im2col + matrix products
-//! ([`weight_grad`]). Batch normalisation, rectifiers and bias are fused, multi-threaded passes.
+//! ([`conv::weight_grad`]). Batch normalisation, rectifiers and bias are fused, multi-threaded passes.
 //! On every other backend, and for grouped convolutions, each function calls Burn's own (2-D
 //! and 3-D convolutions with a one-channel output's strides made plain,
 //! [`crate::ops::restride_single_channel`]).
 
-pub mod adam;
-pub mod conv_adjoint;
-pub mod conv_forward;
-pub mod correlation;
-pub mod depth_slices;
-mod few_tiles;
+mod buffers;
+pub mod conv;
 #[cfg(feature = "flex")]
-mod flex_conv;
-#[cfg(feature = "flex")]
-mod flex_cost_volume;
-#[cfg(feature = "flex")]
-mod flex_operand;
-#[cfg(feature = "flex")]
-mod flex_pointwise;
+mod flex;
 pub mod pointwise;
-mod shared;
-mod short_copy;
 pub mod simd;
 #[cfg(test)]
 mod test_support;
-mod uninit;
-pub mod volume_conv;
-pub mod weight_grad;
-pub mod winograd;
+pub mod volume;
 
 #[cfg(any(test, feature = "testing"))]
 use std::cell::Cell;
@@ -91,7 +76,7 @@ pub fn conv2d(
 ) -> Tensor<4> {
     #[cfg(feature = "flex")]
     let x = if options.groups == 1 {
-        match flex_conv::conv2d(x, weight.clone(), options.clone()) {
+        match flex::conv::conv2d(x, weight.clone(), options.clone()) {
             Ok(y) => return add_bias(y, bias),
             Err(x) => x,
         }
@@ -110,7 +95,7 @@ pub fn conv3d(
 ) -> Tensor<5> {
     #[cfg(feature = "flex")]
     let x = if options.groups == 1 {
-        match flex_conv::conv3d(x, weight.clone(), options.clone()) {
+        match flex::conv::conv3d(x, weight.clone(), options.clone()) {
             Ok(y) => return add_bias(y, bias),
             Err(x) => x,
         }
@@ -130,7 +115,7 @@ pub fn conv_transpose2d(
 ) -> Tensor<4> {
     #[cfg(feature = "flex")]
     let x = if options.groups == 1 {
-        match flex_conv::conv_transpose2d(x, weight.clone(), options.clone()) {
+        match flex::conv::conv_transpose2d(x, weight.clone(), options.clone()) {
             Ok(y) => return add_bias(y, bias),
             Err(x) => x,
         }
@@ -143,7 +128,7 @@ pub fn conv_transpose2d(
 /// The correlation cost volume `corr[n, d, y, x] = mean_c(left[n, c, y, x] * right[n, c, y,
 /// x - d])` for `x >= d`, 0 for `x < d`, `d = 0 .. levels - 1` (`[N, C, H, W] x 2 -> [N, levels,
 /// H, W]`), as one operation with its own backward on burn-flex f32 tensors
-/// ([`correlation`]). `Err((left, right))` on every other backend and dtype, and for inputs of
+/// ([`volume::correlation`]). `Err((left, right))` on every other backend and dtype, and for inputs of
 /// two shapes: the caller then builds the volume from Burn's operations.
 #[allow(clippy::result_large_err)]
 pub fn correlation_volume(
@@ -152,7 +137,7 @@ pub fn correlation_volume(
     levels: usize,
 ) -> Result<Tensor<4>, (Tensor<4>, Tensor<4>)> {
     #[cfg(feature = "flex")]
-    return flex_cost_volume::correlation_volume(left, right, levels);
+    return flex::cost_volume::correlation_volume(left, right, levels);
     #[cfg(not(feature = "flex"))]
     {
         let _ = levels;
@@ -162,7 +147,7 @@ pub fn correlation_volume(
 
 /// `conv3d(V, weight)` with a 3 x 3 x 3 kernel, padding 1, stride 1 and no bias, where `V` is
 /// the concatenation volume of `left` and `right` (`[N, C, H, W]` each) over `levels` levels:
-/// `[N, out, levels, H, W]`, computed without building `V` ([`volume_conv`]; 24x fewer
+/// `[N, out, levels, H, W]`, computed without building `V` ([`volume::concatenation`]; 24x fewer
 /// multiply-adds at 24 levels), with its gradients on autodiff tensors. burn-flex f32
 /// tensors (all plain or all autodiff) only: `Err((left, right))` on other backends, dtypes
 /// and shapes, where the caller convolves the built volume.
@@ -174,7 +159,7 @@ pub fn concatenation_volume_conv3d(
     levels: usize,
 ) -> Result<Tensor<5>, (Tensor<4>, Tensor<4>)> {
     #[cfg(feature = "flex")]
-    return flex_cost_volume::concatenation_volume_conv3d(left, right, weight, levels);
+    return flex::cost_volume::concatenation_volume_conv3d(left, right, weight, levels);
     #[cfg(not(feature = "flex"))]
     {
         let _ = (weight, levels);
@@ -192,7 +177,7 @@ pub fn batch_norm_train<const D: usize>(
     epsilon: f64,
 ) -> BatchNormTrainOutput<D> {
     #[cfg(feature = "flex")]
-    let x = match flex_pointwise::batch_norm_train(x, &gamma, &beta, epsilon) {
+    let x = match flex::pointwise::batch_norm_train(x, &gamma, &beta, epsilon) {
         Ok(result) => return result,
         Err(x) => x,
     };
@@ -210,7 +195,7 @@ pub fn batch_norm<const D: usize>(
     epsilon: f64,
 ) -> Tensor<D> {
     #[cfg(feature = "flex")]
-    let x = match flex_pointwise::batch_norm(x, [&gamma, &beta, &mean, &variance], epsilon) {
+    let x = match flex::pointwise::batch_norm(x, [&gamma, &beta, &mean, &variance], epsilon) {
         Ok(y) => return y,
         Err(x) => x,
     };
@@ -220,7 +205,7 @@ pub fn batch_norm<const D: usize>(
 /// `activation::relu`, one multi-threaded pass (and one for its gradient) on burn-flex.
 pub fn relu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     #[cfg(feature = "flex")]
-    let x = match flex_pointwise::rectifier(x, 0.0) {
+    let x = match flex::pointwise::rectifier(x, 0.0) {
         Ok(y) => return y,
         Err(x) => x,
     };
@@ -232,7 +217,7 @@ pub fn relu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
 pub fn leaky_relu<const D: usize>(x: Tensor<D>, slope: f64) -> Tensor<D> {
     #[cfg(feature = "flex")]
     let x = if slope >= 0.0 {
-        match flex_pointwise::rectifier(x, slope as f32) {
+        match flex::pointwise::rectifier(x, slope as f32) {
             Ok(y) => return y,
             Err(x) => x,
         }
@@ -249,7 +234,7 @@ fn add_bias<const D: usize>(y: Tensor<D>, bias: Option<Tensor<1>>) -> Tensor<D> 
     let Some(bias) = bias else {
         return y;
     };
-    match flex_pointwise::add_bias(y, &bias) {
+    match flex::pointwise::add_bias(y, &bias) {
         Ok(y) => y,
         Err(y) => {
             let mut shape = [1usize; D];
@@ -418,9 +403,9 @@ mod tests {
         // gradient of this layer all run as Winograd.
         let forward = geometry_2d(2, ci, co, size, 3, 1, 1, 1);
         let input_grad = geometry_2d(2, co, ci, size, 3, 1, 1, 1);
-        assert!(winograd::use_for_forward(&forward));
-        assert!(winograd::use_for_forward(&input_grad));
-        assert!(winograd::use_for_weight_grad(&forward));
+        assert!(conv::winograd::use_for_forward(&forward));
+        assert!(conv::winograd::use_for_forward(&input_grad));
+        assert!(conv::winograd::use_for_weight_grad(&forward));
         let conv = Conv2dConfig::new([ci, co], [3, 3])
             .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
             .init(&device());
@@ -452,7 +437,7 @@ mod tests {
         let conv = Conv3dConfig::new([16, 16], [3, 3, 3])
             .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
             .init(&device());
-        let g = weight_grad::ConvGeometry {
+        let g = conv::ConvGeometry {
             batch: 2,
             in_channels: 16,
             out_channels: 16,
@@ -463,7 +448,7 @@ mod tests {
             padding: [1; 3],
             dilation: [1; 3],
         };
-        assert!(depth_slices::applies(&g));
+        assert!(conv::depth_slices::applies(&g));
         let bias = conv.bias.clone().unwrap();
         compare(
             input([2, 16, 5, 6, 7]),

@@ -1,6 +1,19 @@
 //! Test helpers shared by the kernel tests.
 
-use super::weight_grad::ConvGeometry;
+use super::conv::geometry::ConvGeometry;
+
+/// Runs `f` on rayon pools of 1, 2 and 3 threads in turn, with the count: the kernels choose
+/// their parallel branches by `rayon::current_num_threads()`, so each test reaches the
+/// one-worker branches, an even split and an uneven one, whatever the host's core count.
+pub(super) fn at_thread_counts(f: impl Fn(usize) + Send + Sync) {
+    for threads in [1, 2, 3] {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool")
+            .install(|| f(threads));
+    }
+}
 
 /// Deterministic pseudo-random values in [-1, 1].
 pub(super) fn values(len: usize, seed: u32) -> Vec<f32> {

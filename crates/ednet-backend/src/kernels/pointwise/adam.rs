@@ -63,14 +63,14 @@ pub fn fused_adam<const D: usize>(
 
 #[cfg(feature = "flex")]
 mod flex {
-    use super::super::flex_operand::plain;
     use super::{AdamStep, CHUNK, Unfused};
+    use crate::kernels::flex::operand::plain;
     use burn::backend::{Flex, TensorMetadata};
     use burn::tensor::{DType, Tensor};
     use burn_flex::FlexTensor;
     use rayon::prelude::*;
 
-    pub(super) fn fused_adam<const D: usize>(
+    pub(in crate::kernels) fn fused_adam<const D: usize>(
         param: Tensor<D>,
         grad: Tensor<D>,
         moments: Option<(Tensor<D>, Tensor<D>)>,

@@ -1,7 +1,4 @@
-//! Which vector instructions the multiversioned kernels run: the widest the CPU has, or the
-//! level that `EDNET_SIMD` names (`plain`, `avx2` or `avx512`), so that every body of a
-//! multiversioned kernel can be tested on one host. The matrix products of the `gemm` crate
-//! choose their own instructions and are not affected.
+//! The vector-instruction level of the multiversioned kernels: detected, or asked for.
 
 use std::sync::OnceLock;
 

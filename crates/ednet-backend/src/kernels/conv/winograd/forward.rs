@@ -2,13 +2,13 @@
 
 use rayon::prelude::*;
 
-use super::super::uninit::written_by;
-use super::super::weight_grad::ConvGeometry;
 use super::chunks::{CHUNK, copy_short, multiversioned, output_chunk, store};
 use super::{
-    Block, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_rows,
+    Block, DisjointOut, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_rows,
     tiles_per_block, transform_patches,
 };
+use crate::kernels::buffers::uninit::written_by;
+use crate::kernels::conv::geometry::ConvGeometry;
 
 /// The output `[batch, out_channels, oh, ow]` of convolving `x` (`[batch, in_channels, ih,
 /// iw]`) with the 3 x 3 kernels `w` (`[out_channels, in_channels, 3, 3]`) at stride 1 and the
@@ -36,7 +36,7 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
             tiling,
             x,
             u: &u,
-            out: SharedPtr(y.as_mut_ptr().cast()),
+            out: DisjointOut::uninit(y),
         };
         if blocks.len() >= 2 * workers {
             // Many blocks: each runs whole on one worker, taken as workers come free (fixed
@@ -75,10 +75,18 @@ fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
     let (ci_len, co_len) = (g.in_channels, g.out_channels);
     let write = |u: &mut [std::mem::MaybeUninit<f32>]| {
         // One task per output channel: its row of every U[ξ].
-        let out = SharedPtr(u.as_mut_ptr().cast());
+        let out = DisjointOut::uninit(u);
         (0..co_len).into_par_iter().for_each(|co| {
             // SAFETY: `u` holds 16 * Co * Ci values, and only task `co` writes row `co`.
-            unsafe { kernel_rows(&w[co * ci_len * 9..][..ci_len * 9], ci_len, co, co_len, out) };
+            unsafe {
+                kernel_rows(
+                    &w[co * ci_len * 9..][..ci_len * 9],
+                    ci_len,
+                    co,
+                    co_len,
+                    &out,
+                )
+            };
         });
     };
     // SAFETY: the tasks write row `co` of every U[ξ], for every `co`: all of `u`.
@@ -91,7 +99,7 @@ struct Forward<'a> {
     tiling: Tiling,
     x: &'a [f32],
     u: &'a [f32],
-    out: SharedPtr,
+    out: DisjointOut<'a>,
 }
 
 impl Forward<'_> {
@@ -103,13 +111,14 @@ impl Forward<'_> {
         let nb = block.len;
         grow(&mut ws.patches, TAPS * nb * ci_len);
         grow(&mut ws.products, TAPS * nb * co_len);
-        let patches = SharedPtr(ws.patches.as_mut_ptr().cast());
-        let products = SharedPtr(ws.products.as_mut_ptr().cast());
+        let patches = DisjointOut::uninit(&mut ws.patches[..TAPS * nb * ci_len]);
+        let products = DisjointOut::uninit(&mut ws.products[..TAPS * nb * co_len]);
         // SAFETY: each call covers its own tiles of the block's patches.
-        let transform_in =
-            |j0, j1| unsafe { transform_patches(g, self.tiling, self.x, block, (j0, j1), patches) };
+        let transform_in = |j0, j1| unsafe {
+            transform_patches(g, self.tiling, self.x, block, (j0, j1), &patches)
+        };
         // SAFETY: each call covers its own tiles, hence its own output positions.
-        let transform_out = |j0, j1| unsafe { outputs(self, block, (j0, j1), products) };
+        let transform_out = |j0, j1| unsafe { outputs(self, block, (j0, j1), &products) };
         // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, all row-major.
         let multiply = |xi: usize, parallelism: gemm::Parallelism| {
             // SAFETY: ξ's product reads U[ξ] and V[ξ] and writes only M[ξ], all in bounds.
@@ -118,14 +127,14 @@ impl Forward<'_> {
                     co_len,
                     nb,
                     ci_len,
-                    products.get().add(xi * co_len * nb),
+                    products.span(xi * co_len * nb, co_len * nb),
                     1,
                     nb as isize,
                     false,
                     self.u.as_ptr().add(xi * co_len * ci_len),
                     1,
                     ci_len as isize,
-                    patches.get().add(xi * ci_len * nb),
+                    patches.span(xi * ci_len * nb, ci_len * nb),
                     1,
                     nb as isize,
                     0.0,
@@ -139,9 +148,11 @@ impl Forward<'_> {
         };
         if parallel {
             for_tile_ranges(nb, transform_in);
+            patches.next_region();
             (0..TAPS)
                 .into_par_iter()
                 .for_each(|xi| multiply(xi, gemm::Parallelism::None));
+            products.next_region();
             for_tile_ranges(nb, transform_out);
         } else {
             transform_in(0, nb);
@@ -163,7 +174,7 @@ multiversioned! {
         conv: &Forward<'_>,
         block: Block,
         range: (usize, usize),
-        products: SharedPtr,
+        products: &DisjointOut,
     ) / outputs_plain {
         let g = conv.g;
         let co_len = g.out_channels;
@@ -179,7 +190,7 @@ multiversioned! {
                 // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
                 // them; a short chunk's values are copied into a whole one.
                 let y = unsafe {
-                    let at = |xi: usize| products.get().add((xi * co_len + co) * nb + chunk.j);
+                    let at = |xi: usize| products.span((xi * co_len + co) * nb + chunk.j, chunk.len);
                     if chunk.len == CHUNK {
                         output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
                     } else {
@@ -193,7 +204,7 @@ multiversioned! {
                 for (r, values) in y.iter().enumerate().take(rows) {
                     // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
                     // the output.
-                    unsafe { store(values, conv.out.get().add(at + r * ow), cols) };
+                    unsafe { store(values, conv.out.span(at + r * ow, cols), cols) };
                 }
             }
         }
@@ -240,11 +251,13 @@ mod tests {
     fn check(g: ConvGeometry, per_block: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 5);
         let w = values(g.weight_len(), 6);
-        let fast = conv3x3_blocked(&g, &x, &w, per_block);
         let slow = naive(&g, &x, &w);
-        assert_close("forward", &g, &fast, &slow);
-        let im2col = super::super::super::conv_forward::im2col_forward(&g, &x, &w);
-        assert_as_accurate(&g, &fast, &im2col, &slow);
+        let im2col = crate::kernels::conv::forward::im2col_forward(&g, &x, &w);
+        crate::kernels::test_support::at_thread_counts(|_| {
+            let fast = conv3x3_blocked(&g, &x, &w, per_block);
+            assert_close("forward", &g, &fast, &slow);
+            assert_as_accurate(&g, &fast, &im2col, &slow);
+        });
     }
 
     #[test]

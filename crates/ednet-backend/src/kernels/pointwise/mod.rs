@@ -5,11 +5,13 @@
 //! Tensors are laid out as `[batch, channels, plane]` ([`Planes`]): every axis after the channel
 //! axis is flattened into one plane.
 
+pub mod adam;
+
 use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
-use super::uninit::written_by;
+use crate::kernels::buffers::uninit::written_by;
 
 /// Elements handled by one parallel task at least.
 const TASK_ELEMENTS: usize = 1 << 15;
@@ -97,8 +99,11 @@ fn sum_of_pairs(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) -> f64 {
 }
 
 /// A vector of `len` values written in parallel, `chunk` values at a time (at least
-/// `min_chunks` chunks per task), by `fill(chunk_index, chunk)`, which must write every value.
-pub(super) fn build(
+/// `min_chunks` chunks per task), by `fill(chunk_index, chunk)`.
+///
+/// # Safety
+/// `fill` must write every value of every chunk it is given.
+pub(in crate::kernels) unsafe fn build(
     len: usize,
     chunk: usize,
     min_chunks: usize,
@@ -112,7 +117,7 @@ pub(super) fn build(
                 .for_each(|(index, part)| fill(index, part));
         }
     };
-    // SAFETY: `fill` writes every value of every chunk.
+    // SAFETY: the chunks cover the `len` values, and the caller's `fill` writes each chunk whole.
     unsafe { written_by(len, write) }
 }
 
@@ -135,13 +140,16 @@ pub fn channel_moments(x: &[f32], p: &Planes) -> (Vec<f32>, Vec<f32>) {
 
 /// `x * scale[c] + shift[c]` for every element of channel `c`.
 pub fn scale_shift(x: &[f32], p: &Planes, scale: &[f32], shift: &[f32]) -> Vec<f32> {
-    build(x.len(), p.plane, p.planes_per_task(), |index, out| {
-        let c = index % p.channels;
-        let (a, b) = (scale[c], shift[c]);
-        for (o, v) in out.iter_mut().zip(&x[index * p.plane..]) {
-            o.write(v * a + b);
-        }
-    })
+    // SAFETY: each chunk is one plane, written whole (`x` holds every plane).
+    unsafe {
+        build(x.len(), p.plane, p.planes_per_task(), |index, out| {
+            let c = index % p.channels;
+            let (a, b) = (scale[c], shift[c]);
+            for (o, v) in out.iter_mut().zip(&x[index * p.plane..]) {
+                o.write(v * a + b);
+            }
+        })
+    }
 }
 
 /// [`scale_shift`] in place.
@@ -209,17 +217,20 @@ pub fn batch_norm_backward(
         })
         .unzip();
     let count = p.per_channel().max(1) as f32;
-    let dx = build(x.len(), p.plane, p.planes_per_task(), |index, dx| {
-        let c = index % p.channels;
-        let (m, s) = (mean[c], inv_std[c]);
-        let (mean_dy, mean_dy_xhat) = (dbeta[c] / count, dgamma[c] / count);
-        let scale = gamma[c] * s;
-        let start = index * p.plane;
-        for ((out, x), dy) in dx.iter_mut().zip(&x[start..]).zip(&dy[start..]) {
-            let x_hat = (x - m) * s;
-            out.write(scale * (dy - mean_dy - x_hat * mean_dy_xhat));
-        }
-    });
+    // SAFETY: each chunk is one plane, written whole.
+    let dx = unsafe {
+        build(x.len(), p.plane, p.planes_per_task(), |index, dx| {
+            let c = index % p.channels;
+            let (m, s) = (mean[c], inv_std[c]);
+            let (mean_dy, mean_dy_xhat) = (dbeta[c] / count, dgamma[c] / count);
+            let scale = gamma[c] * s;
+            let start = index * p.plane;
+            for ((out, x), dy) in dx.iter_mut().zip(&x[start..]).zip(&dy[start..]) {
+                let x_hat = (x - m) * s;
+                out.write(scale * (dy - mean_dy - x_hat * mean_dy_xhat));
+            }
+        })
+    };
     (dx, dgamma, dbeta)
 }
 
@@ -254,21 +265,24 @@ pub fn rectify(x: &mut [f32], slope: f32) {
 /// The input gradient of [`rectify`] from its output `y` (`y > 0` exactly where `x > 0`):
 /// `dy` where `y > 0`, `slope * dy` elsewhere.
 pub fn rectify_backward(y: &[f32], dy: &[f32], slope: f32) -> Vec<f32> {
-    build(y.len(), TASK_ELEMENTS, 1, move |index, out| {
-        let start = index * TASK_ELEMENTS;
-        let (y, dy) = (&y[start..][..out.len()], &dy[start..][..out.len()]);
-        // `slope` by value in the loop: read through the closure's reference, it was loaded
-        // again for every element and the select became a branch.
-        for ((o, y), dy) in out.iter_mut().zip(y).zip(dy) {
-            o.write(if *y > 0.0 { *dy } else { *dy * slope });
-        }
-    })
+    // SAFETY: each chunk's values are written whole from `y` and `dy` of the same length.
+    unsafe {
+        build(y.len(), TASK_ELEMENTS, 1, move |index, out| {
+            let start = index * TASK_ELEMENTS;
+            let (y, dy) = (&y[start..][..out.len()], &dy[start..][..out.len()]);
+            // `slope` by value in the loop: read through the closure's reference, it was loaded
+            // again for every element and the select became a branch.
+            for ((o, y), dy) in out.iter_mut().zip(y).zip(dy) {
+                o.write(if *y > 0.0 { *dy } else { *dy * slope });
+            }
+        })
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::values;
     use super::*;
+    use crate::kernels::test_support::values;
 
     const P: Planes = Planes {
         batch: 2,

@@ -1,24 +1,7 @@
-//! What several kernels share: a raw pointer to an output buffer that parallel tasks write in
-//! disjoint parts, and functions compiled for the widest vector unit the CPU has.
-
-/// A raw pointer to a buffer shared by tasks that write disjoint parts of it: each user says
-/// in a `SAFETY` comment why its tasks' parts are disjoint.
-#[derive(Clone, Copy)]
-pub(super) struct SharedPtr(pub(super) *mut f32);
-
-// SAFETY: only used to write disjoint parts from different threads.
-unsafe impl Send for SharedPtr {}
-unsafe impl Sync for SharedPtr {}
-
-impl SharedPtr {
-    /// The pointer (a method, so that closures capture the whole `Sync` wrapper).
-    pub(super) fn get(self) -> *mut f32 {
-        self.0
-    }
-}
+//! Functions compiled for the widest vector unit the CPU has, with a plain body beside them.
 
 /// Defines `unsafe fn $name(args)`, which runs `body` compiled for AVX-512 or AVX2 as
-/// [`crate::kernels::simd::simd_level`] says (the widest the CPU has unless `EDNET_SIMD`
+/// [`super::level::simd_level`] says (the widest the CPU has unless `EDNET_SIMD`
 /// names another), and `unsafe fn $plain(args)`, the body itself (always
 /// inlined, so that each build compiles it with its own instructions).
 macro_rules! multiversioned {
@@ -47,13 +30,13 @@ macro_rules! multiversioned {
                     // SAFETY: the caller's contract, passed on.
                     unsafe { $plain($($arg),*) }
                 }
-                match $crate::kernels::simd::simd_level() {
+                match $crate::kernels::simd::level::simd_level() {
                     // SAFETY: the level is one the CPU has (`SimdLevel::is_available`); the
                     // rest is the caller's contract.
-                    $crate::kernels::simd::SimdLevel::Avx512 => return unsafe { avx512($($arg),*) },
+                    $crate::kernels::simd::level::SimdLevel::Avx512 => return unsafe { avx512($($arg),*) },
                     // SAFETY: as above.
-                    $crate::kernels::simd::SimdLevel::Avx2 => return unsafe { avx2($($arg),*) },
-                    $crate::kernels::simd::SimdLevel::Plain => {}
+                    $crate::kernels::simd::level::SimdLevel::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::kernels::simd::level::SimdLevel::Plain => {}
                 }
             }
             // SAFETY: the caller's contract, passed on.
@@ -61,4 +44,4 @@ macro_rules! multiversioned {
         }
     };
 }
-pub(super) use multiversioned;
+pub(in crate::kernels) use multiversioned;

@@ -2,27 +2,28 @@
 //! `y[n, :, tile] = w (Co x Ci*K) * cols(tile) (Ci*K x positions)`, written straight into the
 //! output. Tiles run in parallel on the rayon pool when there are enough of them; otherwise the
 //! matrix product itself is parallel. The same geometry conventions as
-//! [`weight_grad`](super::weight_grad).
+//! [`weight_grad`](crate::kernels::conv::weight_grad).
 
 use rayon::prelude::*;
 
-use super::shared::SharedPtr;
-use super::uninit::written_by;
+use crate::kernels::buffers::DisjointOut;
+use crate::kernels::buffers::uninit::written_by;
 
-use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, tiles, with_columns};
+use crate::kernels::conv::columns::with_columns;
+use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
-/// ([`super::winograd::use_for_forward`]) run as [`super::winograd::conv3x3`], 3-D ones that
-/// unfold each depth slice once ([`super::depth_slices::applies`]) as
-/// [`super::depth_slices::forward`].
+/// ([`crate::kernels::conv::winograd::use_for_forward`]) run as [`crate::kernels::conv::winograd::conv3x3`], 3-D ones that
+/// unfold each depth slice once ([`crate::kernels::conv::depth_slices::applies`]) as
+/// [`crate::kernels::conv::depth_slices::forward`].
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    if super::winograd::use_for_forward(geometry) {
-        return super::winograd::conv3x3(geometry, x, w);
+    if crate::kernels::conv::winograd::use_for_forward(geometry) {
+        return crate::kernels::conv::winograd::conv3x3(geometry, x, w);
     }
-    if super::depth_slices::applies(geometry) {
-        return super::depth_slices::forward(geometry, x, w);
+    if crate::kernels::conv::depth_slices::applies(geometry) {
+        return crate::kernels::conv::depth_slices::forward(geometry, x, w);
     }
     im2col_forward(geometry, x, w)
 }
@@ -33,7 +34,7 @@ pub fn im2col_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32>
 }
 
 /// [`conv_forward`] with unfolded tiles of at most about `tile_floats` values.
-pub(super) fn forward_tiled(
+pub(in crate::kernels) fn forward_tiled(
     g: &ConvGeometry,
     x: &[f32],
     w: &[f32],
@@ -46,22 +47,24 @@ pub(super) fn forward_tiled(
     let workers = rayon::current_num_threads().max(1);
     // Not zeroed: the tiles cover every output position, and each product overwrites its part.
     let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
-        let out = SharedPtr(y.as_mut_ptr().cast());
-        if super::few_tiles::applies(g, &tiles) {
+        let out = DisjointOut::uninit(y);
+        if crate::kernels::conv::few_tiles::applies(g, &tiles) {
             // SAFETY: `out` is the output of `g`, written only here.
-            unsafe { super::few_tiles::forward(g, x, w, &tiles, out) };
+            unsafe { crate::kernels::conv::few_tiles::forward(g, x, w, &tiles, &out) };
         } else if tiles.len() < 2 * workers {
             with_columns(|cols| {
                 for tile in &tiles {
                     // SAFETY: one tile at a time writes its own part of `y`.
-                    unsafe { tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::Rayon(0)) };
+                    unsafe {
+                        tile_product(g, x, w, *tile, cols, &out, gemm::Parallelism::Rayon(0))
+                    };
                 }
             });
         } else {
             tiles.par_iter().for_each(|tile| {
                 // SAFETY: tiles cover disjoint output positions, so each writes a disjoint part.
                 with_columns(|cols| unsafe {
-                    tile_product(g, x, w, *tile, cols, out, gemm::Parallelism::None)
+                    tile_product(g, x, w, *tile, cols, &out, gemm::Parallelism::None)
                 });
             });
         }
@@ -80,12 +83,12 @@ unsafe fn tile_product(
     w: &[f32],
     tile: Tile,
     cols: &mut Vec<f32>,
-    out: SharedPtr,
+    out: &DisjointOut,
     parallelism: gemm::Parallelism,
 ) {
     let positions = tile.positions();
     let columns = g.in_channels * g.kernel_len();
-    let (cols, cols_stride) = super::weight_grad::columns(g, x, tile, cols);
+    let (cols, cols_stride) = crate::kernels::conv::columns::columns(g, x, tile, cols);
     let out_len = g.output_len();
     let offset = tile.n * g.out_channels * out_len + tile.first(g);
     // SAFETY: `out + offset` starts Co rows of `positions` values `out_len` apart inside the
@@ -96,7 +99,7 @@ unsafe fn tile_product(
             g.out_channels,
             positions,
             columns,
-            out.get().add(offset),
+            out.rows(offset, g.out_channels, positions, out_len),
             1,
             out_len as isize,
             false,
@@ -120,15 +123,17 @@ unsafe fn tile_product(
 mod tests {
     use super::*;
     use crate::kernels::test_support::{
-        assert_matches, geometry_2d, geometry_3d, naive_forward as naive, values,
+        assert_matches, at_thread_counts, geometry_2d, geometry_3d, naive_forward as naive, values,
     };
 
     fn check(g: ConvGeometry, tile_floats: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 3);
         let w = values(g.weight_len(), 4);
-        let fast = forward_tiled(&g, &x, &w, tile_floats);
         let slow = naive(&g, &x, &w);
-        assert_matches(&format!("{g:?}"), &fast, &slow);
+        at_thread_counts(|threads| {
+            let fast = forward_tiled(&g, &x, &w, tile_floats);
+            assert_matches(&format!("{g:?} on {threads} threads"), &fast, &slow);
+        });
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! 3 x 3 convolutions at stride 1 by Winograd's minimal filtering F(2 x 2, 3 x 3): 16
 //! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
 //! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]). Tested and
-//! used by [`super::conv_forward::conv_forward`] and [`super::weight_grad::conv_weight_grad`]
+//! used by [`super::forward::conv_forward`] and [`super::weight_grad::conv_weight_grad`]
 //! on the layers where it measured faster ([`use_for_forward`],
 //! [`use_for_weight_grad`]).
 //!
@@ -33,8 +33,8 @@ pub use weight_grad::conv3x3_weight_grad;
 
 use std::mem::MaybeUninit;
 
-use super::shared::SharedPtr;
-use super::weight_grad::ConvGeometry;
+use crate::kernels::buffers::DisjointOut;
+use crate::kernels::conv::geometry::ConvGeometry;
 use chunks::{CHUNK, SPAN, copy_short, multiversioned, patch_chunk, store};
 
 /// Values of a transformed 4 x 4 tile.
@@ -72,7 +72,7 @@ const PRODUCT_FLOATS: usize = 1 << 13;
 /// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
 /// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
 /// stride and dilation 1, enough channels and positions.
-/// [`super::conv_forward::conv_forward`] dispatches on it.
+/// [`super::forward::conv_forward`] dispatches on it.
 pub fn use_for_forward(g: &ConvGeometry) -> bool {
     channels_and_shape_fit(g) && g.output_len() >= MIN_POSITIONS
 }
@@ -232,7 +232,7 @@ multiversioned! {
         ci_len: usize,
         co: usize,
         co_len: usize,
-        u: SharedPtr,
+        u: &DisjointOut,
     ) / kernel_rows_plain {
         let mut k = [[0.0f32; CHUNK]; 9];
         let mut out = [[0.0f32; CHUNK]; TAPS];
@@ -252,7 +252,7 @@ multiversioned! {
             for (xi, values) in out.iter().enumerate() {
                 // SAFETY: `len` values from `(ξ * Co + co) * Ci + ci` are inside row `co` of
                 // U[ξ], which is ours.
-                unsafe { store(values, u.get().add((xi * co_len + co) * ci_len + ci), len) };
+                unsafe { store(values, u.span((xi * co_len + co) * ci_len + ci, len), len) };
             }
         }
     }
@@ -339,7 +339,7 @@ multiversioned! {
         x: &[f32],
         block: Block,
         range: (usize, usize),
-        patches: SharedPtr,
+        patches: &DisjointOut,
     ) / transform_patches_plain {
         let ci_len = g.in_channels;
         let nb = block.len;
@@ -384,7 +384,7 @@ multiversioned! {
                     unsafe {
                         store(
                             values,
-                            patches.get().add((xi * ci_len + ci) * nb + chunk.j),
+                            patches.span((xi * ci_len + ci) * nb + chunk.j, chunk.len),
                             chunk.len,
                         )
                     };
@@ -404,13 +404,13 @@ fn grow(buffer: &mut Vec<MaybeUninit<f32>>, len: usize) {
 
 #[cfg(test)]
 mod test_support {
-    use super::super::weight_grad::ConvGeometry;
+    use crate::kernels::conv::geometry::ConvGeometry;
 
     /// Geometries of the forward and weight-gradient tests, with blocks of at most this many
     /// tiles: even and odd sizes, padding 1 ("same"), 0 and 2 (a stride-1 input gradient), a
     /// one-pixel input; many blocks (run in parallel, or accumulated), blocks that end inside a
     /// tile row and a short last one; one block per item.
-    pub(super) fn cases() -> Vec<(usize, ConvGeometry)> {
+    pub(in crate::kernels) fn cases() -> Vec<(usize, ConvGeometry)> {
         use crate::kernels::test_support::geometry_2d;
         vec![
             (1024, geometry_2d(1, 3, 4, (8, 10), 3, 1, 1, 1)),
@@ -426,7 +426,7 @@ mod test_support {
     }
 
     /// Relative L2 distance of `a` from the reference `b`.
-    pub(super) fn relative_l2(a: &[f32], b: &[f64]) -> f64 {
+    pub(in crate::kernels) fn relative_l2(a: &[f32], b: &[f64]) -> f64 {
         let num: f64 = a.iter().zip(b).map(|(a, b)| (*a as f64 - b).powi(2)).sum();
         let den: f64 = b.iter().map(|b| b * b).sum();
         (num / den).sqrt()
@@ -434,7 +434,12 @@ mod test_support {
 
     /// Asserts that `fast` (Winograd) is about as accurate against the f64 reference `slow`
     /// as `im2col` (the im2col + GEMM result): relative L2 errors within 3x (plus 1e-7).
-    pub(super) fn assert_as_accurate(g: &ConvGeometry, fast: &[f32], im2col: &[f32], slow: &[f64]) {
+    pub(in crate::kernels) fn assert_as_accurate(
+        g: &ConvGeometry,
+        fast: &[f32],
+        im2col: &[f32],
+        slow: &[f64],
+    ) {
         let (e_fast, e_im2col) = (relative_l2(fast, slow), relative_l2(im2col, slow));
         assert!(
             e_fast <= 3.0 * e_im2col + 1e-7,
@@ -445,7 +450,12 @@ mod test_support {
     /// Asserts `fast` within 1e-5 of `slow` at every element, relative to the largest
     /// reference value (at least 1): a weight gradient's sums cancel, so single elements can be
     /// far smaller than the terms they add up.
-    pub(super) fn assert_close(what: &str, g: &ConvGeometry, fast: &[f32], slow: &[f64]) {
+    pub(in crate::kernels) fn assert_close(
+        what: &str,
+        g: &ConvGeometry,
+        fast: &[f32],
+        slow: &[f64],
+    ) {
         assert_eq!(fast.len(), slow.len(), "{what}: lengths");
         let scale = slow.iter().fold(1.0f64, |m, v| m.max(v.abs()));
         for (i, (a, b)) in fast.iter().zip(slow).enumerate() {
@@ -465,7 +475,7 @@ mod tests {
     // The per-tile transforms: the definitions that the chunk transforms must equal.
 
     /// `Bᵀ d B` of one 4 x 4 input patch, row-major.
-    pub(super) fn patch_tile(d: &[[f32; 4]; 4]) -> [f32; TAPS] {
+    pub(in crate::kernels) fn patch_tile(d: &[[f32; 4]; 4]) -> [f32; TAPS] {
         // W = d B (per row), then Bᵀ W (per column).
         let mut w = [[0.0f32; 4]; 4];
         for (r, row) in d.iter().enumerate() {
@@ -487,7 +497,7 @@ mod tests {
     }
 
     /// `Aᵀ m A` of one 4 x 4 product tile: the 2 x 2 output, row-major.
-    pub(super) fn output_tile(m: &[f32; TAPS]) -> [f32; 4] {
+    pub(in crate::kernels) fn output_tile(m: &[f32; TAPS]) -> [f32; 4] {
         // T = Aᵀ m (2 x 4), then T A (2 x 2).
         let mut t = [[0.0f32; 4]; 2];
         for c in 0..4 {
@@ -504,7 +514,7 @@ mod tests {
 
     /// `A dy Aᵀ` of one 2 x 2 output gradient (row-major): the gradient of the 4 x 4 product
     /// tile, row-major. The adjoint of [`output_tile`].
-    pub(super) fn output_grad_tile(dy: [f32; 4]) -> [f32; TAPS] {
+    pub(in crate::kernels) fn output_grad_tile(dy: [f32; 4]) -> [f32; TAPS] {
         // T = A dy (4 x 2), then T Aᵀ (4 x 4).
         let t = [
             [dy[0], dy[1]],
@@ -613,7 +623,7 @@ mod tests {
                 &x,
                 block,
                 (0, block.len),
-                SharedPtr(dispatched.as_mut_ptr()),
+                &DisjointOut::new(&mut dispatched),
             );
             transform_patches_plain(
                 &g,
@@ -621,7 +631,7 @@ mod tests {
                 &x,
                 block,
                 (0, block.len),
-                SharedPtr(plain.as_mut_ptr()),
+                &DisjointOut::new(&mut plain),
             );
         }
         assert_eq!(dispatched, plain);
@@ -680,7 +690,7 @@ mod tests {
         for co in 0..co_len {
             let kernels = &w[co * ci_len * 9..][..ci_len * 9];
             // SAFETY: `u` holds 16 * Co * Ci values; one thread.
-            unsafe { kernel_rows(kernels, ci_len, co, co_len, SharedPtr(u.as_mut_ptr())) };
+            unsafe { kernel_rows(kernels, ci_len, co, co_len, &DisjointOut::new(&mut u)) };
             let row = &mut dw[co * ci_len * 9..][..ci_len * 9];
             // SAFETY: no contract beyond the bounds.
             unsafe { kernel_grad_rows(&du, ci_len, co, co_len, row) };

@@ -1,8 +1,8 @@
 //! The burn-flex operations behind [`super::correlation_volume`] (the
-//! [`correlation`](super::correlation) kernels on plain tensors, recorded as one autodiff
+//! [`correlation`](crate::kernels::volume::correlation) kernels on plain tensors, recorded as one autodiff
 //! operation with its own backward on autodiff tensors) and
 //! [`super::concatenation_volume_conv3d`] (partial-map convolutions, then one
-//! [`combine`](super::volume_conv::combine) operation with its own backward).
+//! [`combine`](crate::kernels::volume::concatenation::combine) operation with its own backward).
 #![allow(clippy::result_large_err)]
 
 use burn::backend::Flex;
@@ -16,9 +16,11 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
-use super::correlation::{CorrelationShape, correlation_backward, correlation_forward};
-use super::flex_operand::{Ad, Operand, kind, operand};
-use super::volume_conv::{self, VolumeConvShape};
+use crate::kernels::flex::operand::{Ad, Operand, kind, operand};
+use crate::kernels::volume::concatenation::{self, VolumeConvShape};
+use crate::kernels::volume::correlation::{
+    CorrelationShape, correlation_backward, correlation_forward,
+};
 
 /// The sizes of correlating `left` with `right` over `levels`; `None` unless both are 4-D of
 /// one shape.
@@ -51,7 +53,7 @@ fn forward(s: &CorrelationShape, left: &FlexTensor, right: &FlexTensor) -> FlexT
 
 /// The correlation volume of two burn-flex f32 tensors of the same kind (plain or autodiff)
 /// and shape; `Err((left, right))` otherwise.
-pub(super) fn correlation_volume(
+pub(in crate::kernels) fn correlation_volume(
     left: Tensor<4>,
     right: Tensor<4>,
     levels: usize,
@@ -115,9 +117,9 @@ impl Backward<Flex, 2> for CorrelationBackward {
 /// The first 3-D convolution of the squeezed volume of `left` and `right` (burn-flex f32
 /// tensors of one kind and shape `[N, C, H, W]`, a `[out, 2C, 3, 3, 3]` weight of the same
 /// kind), as the two partial-map convolutions (Burn-op kernels, so that autodiff carries
-/// the weight's gradient back to it) and one [`combine`](volume_conv::combine) operation;
+/// the weight's gradient back to it) and one [`combine`](concatenation::combine) operation;
 /// `Err((left, right))` otherwise.
-pub(super) fn concatenation_volume_conv3d(
+pub(in crate::kernels) fn concatenation_volume_conv3d(
     left: Tensor<4>,
     right: Tensor<4>,
     weight: &Tensor<5>,
@@ -149,17 +151,17 @@ pub(super) fn concatenation_volume_conv3d(
             .reshape([9 * o, c, 3, 1])
     };
     let options = ConvOptions::new([1, 1], [1, 0], [1, 1], 1);
-    let p = super::conv2d(left, kernel(0), None, options.clone());
-    let q = super::conv2d(right, kernel(1), None, options);
+    let p = crate::kernels::conv2d(left, kernel(0), None, options.clone());
+    let q = crate::kernels::conv2d(right, kernel(1), None, options);
     Ok(combine(p, q, s))
 }
 
-/// [`volume_conv::combine`] of the partial maps `p` and `q` (burn-flex f32 tensors of one
+/// [`concatenation::combine`] of the partial maps `p` and `q` (burn-flex f32 tensors of one
 /// kind), recorded with its backward when tracked.
 fn combine(p: Tensor<4>, q: Tensor<4>, s: VolumeConvShape) -> Tensor<5> {
     let output = |p: &FlexTensor, q: &FlexTensor| {
         let (p, q) = (contiguous(p), contiguous(q));
-        let out = volume_conv::combine(&s, slice(&p), slice(&q));
+        let out = concatenation::combine(&s, slice(&p), slice(&q));
         let shape = vec![s.batch, s.out_channels, s.levels, s.height, s.width];
         FlexTensor::from_data(TensorData::new(out, shape))
     };
@@ -192,7 +194,7 @@ impl Backward<Flex, 2> for CombineBackward {
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
         let grad = contiguous(&grads.consume::<Flex>(&ops.node));
         let s = ops.state;
-        let (dp, dq) = volume_conv::combine_backward(&s, slice(&grad));
+        let (dp, dq) = concatenation::combine_backward(&s, slice(&grad));
         let maps = vec![s.batch, 9 * s.out_channels, s.height, s.width];
         for (node, values) in ops.parents.into_iter().zip([dp, dq]) {
             if let Some(node) = node {

@@ -3,12 +3,12 @@
 
 use rayon::prelude::*;
 
-use super::super::weight_grad::ConvGeometry;
 use super::chunks::{CHUNK, WIDTH, copy_short, multiversioned, output_grad_chunk, store};
 use super::{
-    Block, PRODUCT_FLOATS, SharedPtr, TAPS, Tiling, blocks, chunks, for_tile_ranges,
+    Block, DisjointOut, PRODUCT_FLOATS, TAPS, Tiling, blocks, chunks, for_tile_ranges,
     kernel_grad_rows, transform_patches, whole_item_block,
 };
+use crate::kernels::conv::geometry::ConvGeometry;
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
 /// convolution of `x` (`[batch, in_channels, ih, iw]`) whose output gradient is `dy`
@@ -46,22 +46,24 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     super::grow(&mut patches, TAPS * widest * ci_len);
     super::grow(&mut grads, TAPS * widest * co_len);
     let (patches_at, grads_at) = (
-        SharedPtr(patches.as_mut_ptr().cast()),
-        SharedPtr(grads.as_mut_ptr().cast()),
+        DisjointOut::uninit(&mut patches),
+        DisjointOut::uninit(&mut grads),
     );
     // dU[ξ] as row-major Co x Ci matrices: `du[(ξ * Co + co) * Ci + ci]`.
     let write_du = |du: &mut [std::mem::MaybeUninit<f32>]| {
-        let du_at = SharedPtr(du.as_mut_ptr().cast());
+        let du_at = DisjointOut::uninit(du);
         for (b, block) in blocks.iter().enumerate() {
             let block = *block;
             let nb = block.len;
             for_tile_ranges(nb, |j0, j1| {
                 // SAFETY: each call writes its own tiles of the block's patches and gradients.
                 unsafe {
-                    transform_patches(g, tiling, x, block, (j0, j1), patches_at);
-                    transform_grads(g, tiling, dy, block, (j0, j1), grads_at);
+                    transform_patches(g, tiling, x, block, (j0, j1), &patches_at);
+                    transform_grads(g, tiling, dy, block, (j0, j1), &grads_at);
                 }
             });
+            patches_at.next_region();
+            grads_at.next_region();
             (0..TAPS).into_par_iter().for_each(|xi| {
                 // SAFETY: ξ's product reads dM[ξ] (row-major Co x nb) and V[ξ] (row-major Ci x nb,
                 // read as its transpose) and writes only dU[ξ], in bounds; the first block
@@ -71,14 +73,14 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
                         co_len,
                         ci_len,
                         nb,
-                        du_at.get().add(xi * co_len * ci_len),
+                        du_at.span(xi * co_len * ci_len, co_len * ci_len),
                         1,
                         ci_len as isize,
                         b > 0,
-                        grads_at.get().add(xi * co_len * nb),
+                        grads_at.span(xi * co_len * nb, co_len * nb),
                         1,
                         nb as isize,
-                        patches_at.get().add(xi * ci_len * nb),
+                        patches_at.span(xi * ci_len * nb, ci_len * nb),
                         nb as isize,
                         1,
                         1.0,
@@ -90,10 +92,14 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
                     )
                 }
             });
+            patches_at.next_region();
+            grads_at.next_region();
+            du_at.next_region();
         }
     };
     // SAFETY: the first block's products write every dU[ξ] whole.
-    let du = &unsafe { super::super::uninit::written_by(TAPS * ci_len * co_len, write_du) };
+    let du =
+        &unsafe { crate::kernels::buffers::uninit::written_by(TAPS * ci_len * co_len, write_du) };
     let mut dw = vec![0.0f32; g.weight_len()];
     dw.par_chunks_mut(ci_len * 9)
         .enumerate()
@@ -118,7 +124,7 @@ multiversioned! {
         dy: &[f32],
         block: Block,
         range: (usize, usize),
-        grads: SharedPtr,
+        grads: &DisjointOut,
     ) / transform_grads_plain {
         let co_len = g.out_channels;
         let nb = block.len;
@@ -156,7 +162,7 @@ multiversioned! {
                     unsafe {
                         store(
                             values,
-                            grads.get().add((xi * co_len + co) * nb + chunk.j),
+                            grads.span((xi * co_len + co) * nb + chunk.j, chunk.len),
                             chunk.len,
                         )
                     };
@@ -207,11 +213,13 @@ mod tests {
     fn check(g: ConvGeometry, per_block: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 11);
         let dy = values(g.batch * g.out_channels * g.output_len(), 12);
-        let fast = weight_grad_blocked(&g, &x, &dy, per_block);
         let slow = naive(&g, &x, &dy);
-        assert_close("weight gradient", &g, &fast, &slow);
-        let im2col = super::super::super::weight_grad::im2col_weight_grad(&g, &x, &dy);
-        assert_as_accurate(&g, &fast, &im2col, &slow);
+        let im2col = crate::kernels::conv::weight_grad::im2col_weight_grad(&g, &x, &dy);
+        crate::kernels::test_support::at_thread_counts(|_| {
+            let fast = weight_grad_blocked(&g, &x, &dy, per_block);
+            assert_close("weight gradient", &g, &fast, &slow);
+            assert_as_accurate(&g, &fast, &im2col, &slow);
+        });
     }
 
     #[test]

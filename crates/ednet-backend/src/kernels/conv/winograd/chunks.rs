@@ -6,7 +6,7 @@
 //! [`super::tests::output_grad_tile`].
 
 use super::TAPS;
-pub(super) use crate::kernels::short_copy::copy_short;
+pub(super) use crate::kernels::simd::short_copy::copy_short;
 
 /// Tiles per chunk: one AVX-512 vector of floats, two AVX2 vectors.
 pub(super) const CHUNK: usize = 16;
@@ -17,7 +17,7 @@ pub(super) const SPAN: usize = 2 * CHUNK + 2;
 /// Output (or output-gradient) columns of a chunk: two per tile.
 pub(super) const WIDTH: usize = 2 * CHUNK;
 
-pub(super) use crate::kernels::shared::multiversioned;
+pub(super) use crate::kernels::simd::multiversioned;
 
 /// Copies the first `len` values of `values` to `dst`: a whole array as one fixed-size copy,
 /// a shorter run as [`copy_short`].

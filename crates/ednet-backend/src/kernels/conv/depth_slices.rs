@@ -10,14 +10,16 @@
 //! way: `dW_a += dy[:, d] · S[d - pd + a]ᵀ`.
 //!
 //! For the squeezed volume's `3 x 3 x 3` convolutions this unfolds a third as much as
-//! [`super::conv_forward::im2col_forward`] and [`super::weight_grad::im2col_weight_grad`]
+//! [`super::forward::im2col_forward`] and [`super::weight_grad::im2col_weight_grad`]
 //! (`cargo bench --workspace --bench volume`); the products are the same.
 
 use rayon::prelude::*;
 
-use super::shared::SharedPtr;
-use super::uninit::written_by;
-use super::weight_grad::{ConvGeometry, TILE_FLOATS, Tile, sum_in_order, tiles, unfold_tile};
+use crate::kernels::buffers::DisjointOut;
+use crate::kernels::buffers::sum_in_order;
+use crate::kernels::buffers::uninit::written_by;
+use crate::kernels::conv::columns::unfold_tile;
+use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
 
 /// Fewest input channels for which unfolding once measured faster (`cargo bench --bench
 /// volume`: 32 -> 32 and 32 -> 1 were faster, 1 -> 32 slower: with one input channel the
@@ -173,12 +175,12 @@ fn forward_tiled(g: &ConvGeometry, x: &[f32], w: &[f32], tile_floats: usize) -> 
     let workers = rayon::current_num_threads().max(1);
     let len = g.batch * g.out_channels * g.output_len();
     let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
-        let out = SharedPtr(y.as_mut_ptr().cast());
+        let out = DisjointOut::uninit(y);
         let run = |share: &[Tile], parallelism| {
             let mut ring = SliceRing::new(g, x);
             for tile in share {
                 // SAFETY: each tile writes its own positions of every output depth and channel.
-                unsafe { tile_forward(g, &w, *tile, &mut ring, out, parallelism) };
+                unsafe { tile_forward(g, &w, *tile, &mut ring, &out, parallelism) };
             }
         };
         if tiles.len() < 2 * workers {
@@ -204,7 +206,7 @@ unsafe fn tile_forward(
     w: &[f32],
     tile: Tile,
     ring: &mut SliceRing<'_>,
-    out: SharedPtr,
+    out: &DisjointOut,
     parallelism: gemm::Parallelism,
 ) {
     ring.start(tile);
@@ -222,7 +224,7 @@ unsafe fn tile_forward(
                     g.out_channels,
                     positions,
                     rows,
-                    out.get().add(offset),
+                    out.rows(offset, g.out_channels, positions, g.output_len()),
                     1,
                     g.output_len() as isize,
                     k > 0,
@@ -342,7 +344,9 @@ fn tile_weight_grad(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, naive_forward, naive_weight_grad, values};
+    use crate::kernels::test_support::{
+        assert_matches, at_thread_counts, naive_forward, naive_weight_grad, values,
+    };
 
     fn geometry(
         batch: usize,
@@ -402,11 +406,13 @@ mod tests {
             assert!(fits(&g));
             let x = values(g.batch * g.in_channels * g.input_len(), 3);
             let w = values(g.weight_len(), 4);
-            let fast = forward_tiled(&g, &x, &w, tile_floats);
             let slow = naive_forward(&g, &x, &w);
-            assert_matches(&format!("forward {g:?}"), &fast, &slow);
-            let im2col = super::super::conv_forward::im2col_forward(&g, &x, &w);
-            assert_matches(&format!("forward vs im2col {g:?}"), &fast, &im2col);
+            let im2col = crate::kernels::conv::forward::im2col_forward(&g, &x, &w);
+            at_thread_counts(|threads| {
+                let fast = forward_tiled(&g, &x, &w, tile_floats);
+                assert_matches(&format!("forward {g:?} on {threads} threads"), &fast, &slow);
+                assert_matches(&format!("forward vs im2col {g:?}"), &fast, &im2col);
+            });
         }
     }
 
@@ -415,11 +421,14 @@ mod tests {
         for (tile_floats, g) in cases() {
             let x = values(g.batch * g.in_channels * g.input_len(), 5);
             let dy = values(g.batch * g.out_channels * g.output_len(), 6);
-            let fast = weight_grad_tiled(&g, &x, &dy, tile_floats);
             let slow = naive_weight_grad(&g, &x, &dy);
-            assert_matches(&format!("weight grad {g:?}"), &fast, &slow);
-            let im2col = super::super::weight_grad::im2col_weight_grad(&g, &x, &dy);
-            assert_matches(&format!("weight grad vs im2col {g:?}"), &fast, &im2col);
+            let im2col = crate::kernels::conv::weight_grad::im2col_weight_grad(&g, &x, &dy);
+            at_thread_counts(|threads| {
+                let fast = weight_grad_tiled(&g, &x, &dy, tile_floats);
+                let what = format!("weight grad {g:?} on {threads} threads");
+                assert_matches(&what, &fast, &slow);
+                assert_matches(&format!("weight grad vs im2col {g:?}"), &fast, &im2col);
+            });
         }
     }
 

@@ -5,10 +5,13 @@
 //! The forward tasks write disjoint parts of the output; the weight-gradient tasks own disjoint
 //! rows of the gradient and add the tiles up in order, so no partial sums are needed.
 
+use std::marker::PhantomData;
+
 use rayon::prelude::*;
 
-use super::shared::SharedPtr;
-use super::weight_grad::{ConvGeometry, Tile, columns};
+use crate::kernels::buffers::DisjointOut;
+use crate::kernels::conv::columns::columns;
+use crate::kernels::conv::geometry::{ConvGeometry, Tile};
 
 /// Tasks per worker to aim for, so that unequal tiles still share out evenly.
 const TASKS_PER_WORKER: usize = 4;
@@ -22,12 +25,12 @@ const FEW_TILES_PER_WORKER: usize = 4;
 /// Whether the weight gradient of `tiles` runs here: as [`applies`], and more than one tile
 /// (a single tile's product measured faster as one parallel product: 1024 -> 1024 at 5 x 10,
 /// 1.23x the time split by columns).
-pub(super) fn applies_to_weight_grad(g: &ConvGeometry, tiles: &[Tile]) -> bool {
+pub(in crate::kernels) fn applies_to_weight_grad(g: &ConvGeometry, tiles: &[Tile]) -> bool {
     tiles.len() > 1 && applies(g, tiles)
 }
 
 /// Whether `tiles` are too few to share out by tile alone and the channels can be split.
-pub(super) fn applies(g: &ConvGeometry, tiles: &[Tile]) -> bool {
+pub(in crate::kernels) fn applies(g: &ConvGeometry, tiles: &[Tile]) -> bool {
     let workers = rayon::current_num_threads().max(1);
     workers > 1
         && tiles.len() < FEW_TILES_PER_WORKER * workers
@@ -35,21 +38,24 @@ pub(super) fn applies(g: &ConvGeometry, tiles: &[Tile]) -> bool {
 }
 
 /// One tile's unfolded columns (`Ci·K` rows of the tile's positions, `stride` apart): in
-/// `buffer`, or in the input itself for a 1 x 1 convolution ([`columns`]).
-struct Unfolded {
+/// `buffer`, or in the input itself, borrowed for `'x`, for a 1 x 1 convolution ([`columns`]).
+struct Unfolded<'x> {
     tile: Tile,
     _buffer: Vec<f32>,
     at: *const f32,
     stride: isize,
+    _input: PhantomData<&'x [f32]>,
 }
 
-// SAFETY: `at` points into `_buffer` (owned, never changed after construction) or into the
-// input slice, which outlives every use; the columns are only read once built.
-unsafe impl Send for Unfolded {}
-unsafe impl Sync for Unfolded {}
+// SAFETY: `at` points into `_buffer` (owned, never changed after construction: moving the
+// vector does not move its values) or into the input, borrowed for `'x`; the columns are only
+// read once built.
+unsafe impl Send for Unfolded<'_> {}
+// SAFETY: as for `Send`.
+unsafe impl Sync for Unfolded<'_> {}
 
 /// Every tile unfolded, in parallel.
-fn unfold_all(g: &ConvGeometry, x: &[f32], tiles: &[Tile]) -> Vec<Unfolded> {
+fn unfold_all<'x>(g: &ConvGeometry, x: &'x [f32], tiles: &[Tile]) -> Vec<Unfolded<'x>> {
     tiles
         .par_iter()
         .map(|tile| {
@@ -60,13 +66,14 @@ fn unfold_all(g: &ConvGeometry, x: &[f32], tiles: &[Tile]) -> Vec<Unfolded> {
                 _buffer: buffer,
                 at,
                 stride,
+                _input: PhantomData,
             }
         })
         .collect()
 }
 
 /// Channels cut into at most `parts` ranges of near-equal size.
-pub(super) fn channel_ranges(channels: usize, parts: usize) -> Vec<(usize, usize)> {
+pub(in crate::kernels) fn channel_ranges(channels: usize, parts: usize) -> Vec<(usize, usize)> {
     let per = channels.div_ceil(parts.max(1));
     (0..channels)
         .step_by(per.max(1))
@@ -89,12 +96,12 @@ fn parts(g: &ConvGeometry, tasks_per_range: usize) -> usize {
 /// # Safety
 /// `out` must point to the output buffer of `g` (`[batch, Co, output...]`), which no other
 /// thread writes meanwhile.
-pub(super) unsafe fn forward(
+pub(in crate::kernels) unsafe fn forward(
     g: &ConvGeometry,
     x: &[f32],
     w: &[f32],
     tiles: &[Tile],
-    out: SharedPtr,
+    out: &DisjointOut,
 ) {
     let unfolded = unfold_all(g, x, tiles);
     let ranges = channel_ranges(g.out_channels, parts(g, tiles.len()));
@@ -114,7 +121,7 @@ pub(super) unsafe fn forward(
                 c1 - c0,
                 u.tile.positions(),
                 columns,
-                out.get().add(offset),
+                out.rows(offset, c1 - c0, u.tile.positions(), out_len),
                 1,
                 out_len as isize,
                 false,
@@ -138,48 +145,55 @@ pub(super) unsafe fn forward(
 /// The weight gradient (`Co x Ci·K`, row-major) of `tiles` (which cover the output): each
 /// range of its columns (unfolded rows `Ci·K`) summed over the tiles in order, so that each
 /// task reads only its own rows of the unfolded tiles.
-pub(super) fn weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32], tiles: &[Tile]) -> Vec<f32> {
+pub(in crate::kernels) fn weight_grad(
+    g: &ConvGeometry,
+    x: &[f32],
+    dy: &[f32],
+    tiles: &[Tile],
+) -> Vec<f32> {
     let unfolded = unfold_all(g, x, tiles);
     let columns = g.in_channels * g.kernel_len();
     let out_len = g.output_len();
     let workers = rayon::current_num_threads().max(1);
     let parts = (TASKS_PER_WORKER * workers).min(columns.div_ceil(MIN_COLUMNS_PER_TASK));
     let mut dw = vec![0.0f32; g.weight_len()];
-    let at = SharedPtr(dw.as_mut_ptr());
-    channel_ranges(columns, parts)
-        .into_par_iter()
-        .for_each(|(c0, c1)| {
-            for (i, u) in unfolded.iter().enumerate() {
-                let dy_tile = &dy[u.tile.n * g.out_channels * out_len + u.tile.first(g)..];
-                // SAFETY: `at + c0` starts columns c0..c1 of every row of `dw` (Co x columns,
-                // row-major), which only this task writes; `dy_tile` holds Co rows of the tile's
-                // positions `out_len` apart; `u.at` holds `columns` rows of the tile's positions,
-                // `u.stride` apart, these rows c0..c1 read transposed.
-                unsafe {
-                    gemm::gemm(
-                        g.out_channels,
-                        c1 - c0,
-                        u.tile.positions(),
-                        at.get().add(c0),
-                        1,
-                        columns as isize,
-                        i > 0,
-                        dy_tile.as_ptr(),
-                        1,
-                        out_len as isize,
-                        u.at.offset(c0 as isize * u.stride),
-                        u.stride,
-                        1,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
-                        gemm::Parallelism::None,
-                    );
+    {
+        let at = DisjointOut::new(&mut dw);
+        channel_ranges(columns, parts)
+            .into_par_iter()
+            .for_each(|(c0, c1)| {
+                for (i, u) in unfolded.iter().enumerate() {
+                    let dy_tile = &dy[u.tile.n * g.out_channels * out_len + u.tile.first(g)..];
+                    // SAFETY: `at + c0` starts columns c0..c1 of every row of `dw` (Co x columns,
+                    // row-major), which only this task writes; `dy_tile` holds Co rows of the tile's
+                    // positions `out_len` apart; `u.at` holds `columns` rows of the tile's positions,
+                    // `u.stride` apart, these rows c0..c1 read transposed.
+                    unsafe {
+                        gemm::gemm(
+                            g.out_channels,
+                            c1 - c0,
+                            u.tile.positions(),
+                            at.rows(c0, g.out_channels, c1 - c0, columns),
+                            1,
+                            columns as isize,
+                            i > 0,
+                            dy_tile.as_ptr(),
+                            1,
+                            out_len as isize,
+                            u.at.offset(c0 as isize * u.stride),
+                            u.stride,
+                            1,
+                            1.0,
+                            1.0,
+                            false,
+                            false,
+                            false,
+                            gemm::Parallelism::None,
+                        );
+                    }
                 }
-            }
-        });
+            });
+    }
     dw
 }
 
@@ -189,19 +203,25 @@ const MIN_COLUMNS_PER_TASK: usize = 64;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::conv_forward::forward_tiled;
+    use crate::kernels::conv::forward::forward_tiled;
+    use crate::kernels::conv::geometry::{TILE_FLOATS, tiles};
+    use crate::kernels::conv::weight_grad::weight_grad_tiled;
     use crate::kernels::test_support::{
         assert_matches, geometry_2d, naive_forward, naive_weight_grad, values,
     };
-    use crate::kernels::weight_grad::{TILE_FLOATS, tiles, weight_grad_tiled};
 
-    /// Runs `f` on a pool of three workers (an uneven share for four tiles).
-    fn on_three_workers<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    /// Runs `f` on a pool of `threads` workers.
+    fn on_workers<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
         rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
+            .num_threads(threads)
             .build()
             .expect("pool")
             .install(f)
+    }
+
+    /// Runs `f` on a pool of three workers (an uneven share for four tiles).
+    fn on_three_workers<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+        on_workers(3, f)
     }
 
     /// Small maps of many channels, with the tile size each is cut by: one tile; four of
@@ -232,12 +252,16 @@ mod tests {
         for (tile_floats, g) in cases() {
             let x = values(g.batch * g.in_channels * g.input_len(), 11);
             let w = values(g.weight_len(), 12);
-            let y = on_three_workers(|| {
-                let tiles = tiles(&g, tile_floats);
-                assert!(applies(&g, &tiles), "{g:?}: {} tiles", tiles.len());
-                forward_tiled(&g, &x, &w, tile_floats)
-            });
-            assert_matches(&format!("{g:?}"), &y, &naive_forward(&g, &x, &w));
+            let slow = naive_forward(&g, &x, &w);
+            // Two and three workers (one worker never splits by channel).
+            for threads in [2, 3] {
+                let y = on_workers(threads, || {
+                    let tiles = tiles(&g, tile_floats);
+                    assert!(applies(&g, &tiles), "{g:?}: {} tiles", tiles.len());
+                    forward_tiled(&g, &x, &w, tile_floats)
+                });
+                assert_matches(&format!("{g:?} on {threads} threads"), &y, &slow);
+            }
         }
     }
 
@@ -246,12 +270,15 @@ mod tests {
         for (tile_floats, g) in cases() {
             let x = values(g.batch * g.in_channels * g.input_len(), 13);
             let dy = values(g.batch * g.out_channels * g.output_len(), 14);
-            let dw = on_three_workers(|| {
-                let tiles = tiles(&g, tile_floats);
-                assert_eq!(applies_to_weight_grad(&g, &tiles), tiles.len() > 1, "{g:?}");
-                weight_grad_tiled(&g, &x, &dy, tile_floats)
-            });
-            assert_matches(&format!("{g:?}"), &dw, &naive_weight_grad(&g, &x, &dy));
+            let slow = naive_weight_grad(&g, &x, &dy);
+            for threads in [2, 3] {
+                let dw = on_workers(threads, || {
+                    let tiles = tiles(&g, tile_floats);
+                    assert_eq!(applies_to_weight_grad(&g, &tiles), tiles.len() > 1, "{g:?}");
+                    weight_grad_tiled(&g, &x, &dy, tile_floats)
+                });
+                assert_matches(&format!("{g:?} on {threads} threads"), &dw, &slow);
+            }
         }
     }
 

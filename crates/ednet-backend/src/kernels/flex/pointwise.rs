@@ -1,5 +1,5 @@
 //! The burn-flex operations behind [`super::batch_norm_train`], [`super::batch_norm`] and the
-//! rectifiers: the [`pointwise`](super::pointwise) kernels on plain tensors, recorded as
+//! rectifiers: the [`pointwise`](crate::kernels::pointwise) kernels on plain tensors, recorded as
 //! autodiff operations (one node each, with its own backward) on autodiff tensors.
 //!
 //! Each entry point returns its input in `Err` when it does not apply (another backend, a dtype
@@ -17,8 +17,8 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
-use super::flex_operand::{Ad, Operand, kind, operand, plain, tracked};
-use super::pointwise::{
+use crate::kernels::flex::operand::{Ad, Operand, kind, operand, plain, tracked};
+use crate::kernels::pointwise::{
     Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
     normalising_affine, rectify, rectify_backward, scale_shift, scale_shift_in_place,
 };
@@ -47,7 +47,10 @@ fn planes(shape: &Shape) -> Planes {
 
 /// A leaky rectifier (`slope` 0: a ReLU), computed in place when `x`'s buffer is not shared;
 /// `Err(x)` when `x` is not a burn-flex f32 tensor.
-pub(super) fn rectifier<const D: usize>(x: Tensor<D>, slope: f32) -> Result<Tensor<D>, Tensor<D>> {
+pub(in crate::kernels) fn rectifier<const D: usize>(
+    x: Tensor<D>,
+    slope: f32,
+) -> Result<Tensor<D>, Tensor<D>> {
     // In place: a buffer shared with another tensor is copied first (copy on write).
     let forward = |x: FlexTensor| {
         let mut y = x.to_contiguous();
@@ -100,7 +103,7 @@ impl Backward<Flex, 1> for RectifierBackward {
 
 /// `y + bias` (bias per channel, axis 1), added in place when `y`'s buffer is not shared;
 /// `Err(y)` unless both are burn-flex f32 tensors of the same kind (plain or autodiff).
-pub(super) fn add_bias<const D: usize>(
+pub(in crate::kernels) fn add_bias<const D: usize>(
     y: Tensor<D>,
     bias: &Tensor<1>,
 ) -> Result<Tensor<D>, Tensor<D>> {
@@ -162,7 +165,7 @@ impl Backward<Flex, 2> for BiasBackward {
 /// Inference-mode batch normalisation with given statistics, in place where `x`'s buffer is not
 /// shared; `Err(x)` unless every tensor is a
 /// plain burn-flex f32 tensor (on autodiff devices Burn's own operation runs).
-pub(super) fn batch_norm<const D: usize>(
+pub(in crate::kernels) fn batch_norm<const D: usize>(
     x: Tensor<D>,
     [gamma, beta, mean, variance]: [&Tensor<1>; 4],
     epsilon: f64,
@@ -187,7 +190,7 @@ pub(super) fn batch_norm<const D: usize>(
 
 /// Training-mode batch normalisation with the batch's own statistics on autodiff burn-flex
 /// tensors (one recorded operation); `Err(x)` otherwise.
-pub(super) fn batch_norm_train<const D: usize>(
+pub(in crate::kernels) fn batch_norm_train<const D: usize>(
     x: Tensor<D>,
     gamma: &Tensor<1>,
     beta: &Tensor<1>,

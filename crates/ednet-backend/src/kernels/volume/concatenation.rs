@@ -168,9 +168,9 @@ const TAPS: [(usize, usize); 9] = [
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::conv_forward::conv_forward;
+    use crate::kernels::conv::forward::conv_forward;
+    use crate::kernels::conv::geometry::ConvGeometry;
     use crate::kernels::test_support::{assert_matches, values};
-    use crate::kernels::weight_grad::ConvGeometry;
 
     /// The whole convolution on slices, as the burn-flex operation composes it: the partial maps
     /// (with [`partial_kernel`]'s kernel), then [`combine`].

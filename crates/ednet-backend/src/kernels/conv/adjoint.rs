@@ -18,8 +18,10 @@
 
 use rayon::prelude::*;
 
-use super::shared::{SharedPtr, multiversioned};
-use super::weight_grad::{ConvGeometry, TILE_FLOATS, with_columns};
+use crate::kernels::buffers::DisjointOut;
+use crate::kernels::conv::columns::with_columns;
+use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS};
+use crate::kernels::simd::multiversioned;
 
 /// Whether [`conv_adjoint`] computes this geometry's adjoint: 2-D convolutions (lifted to 3-D
 /// with depth 1), or 3-D ones whose kernel spans one depth slice without stride or padding,
@@ -57,23 +59,29 @@ fn conv_adjoint_tiled(
     let mut dx = vec![0.0f32; g.batch * g.in_channels * g.input_len()];
     let bands = bands(g, tile_floats, min_positions);
     let workers = rayon::current_num_threads().max(1);
-    let out = SharedPtr(dx.as_mut_ptr());
-    if bands.len() < 2 * workers {
-        with_columns(|cols| {
-            for band in &bands {
-                // SAFETY: one band at a time.
-                unsafe { band_product(g, dy, w, *band, cols, out, true) };
+    {
+        let out = DisjointOut::new(&mut dx);
+        if bands.len() < 2 * workers {
+            with_columns(|cols| {
+                for band in &bands {
+                    // SAFETY: one band at a time.
+                    unsafe { band_product(g, dy, w, *band, cols, &out, true) };
+                    out.next_region();
+                }
+            });
+        } else {
+            for parity in [0, 1] {
+                bands
+                    .par_iter()
+                    .filter(|band| band.index % 2 == parity)
+                    .for_each(|band| {
+                        // SAFETY: bands of one parity reach disjoint rows of `dx` ([`bands`]).
+                        with_columns(|cols| unsafe {
+                            band_product(g, dy, w, *band, cols, &out, false)
+                        });
+                    });
+                out.next_region();
             }
-        });
-    } else {
-        for parity in [0, 1] {
-            bands
-                .par_iter()
-                .filter(|band| band.index % 2 == parity)
-                .for_each(|band| {
-                    // SAFETY: bands of one parity reach disjoint rows of `dx` ([`bands`]).
-                    with_columns(|cols| unsafe { band_product(g, dy, w, *band, cols, out, false) });
-                });
         }
     }
     dx
@@ -136,7 +144,7 @@ unsafe fn band_product(
     w: &[f32],
     band: Band,
     cols: &mut Vec<f32>,
-    out: SharedPtr,
+    out: &DisjointOut,
     by_channel: bool,
 ) {
     let positions = (band.rows.1 - band.rows.0) * g.output[2];
@@ -152,17 +160,12 @@ unsafe fn band_product(
     }
     let workers = rayon::current_num_threads().max(1);
     let parts = (TASKS_PER_WORKER * workers).min(g.in_channels);
-    let at = SharedPtr(cols.as_mut_ptr());
-    super::few_tiles::channel_ranges(g.in_channels, parts)
+    let at = DisjointOut::new(cols);
+    crate::kernels::conv::few_tiles::channel_ranges(g.in_channels, parts)
         .into_par_iter()
         .for_each(|(c0, c1)| {
             // SAFETY: these channels' rows of the product, which only this task uses.
-            let rows = unsafe {
-                std::slice::from_raw_parts_mut(
-                    at.get().add(c0 * rows_per_channel),
-                    (c1 - c0) * rows_per_channel,
-                )
-            };
+            let rows = unsafe { at.slice(c0 * rows_per_channel, (c1 - c0) * rows_per_channel) };
             channel_product(g, dy, w, band, c0..c1, rows);
             // SAFETY: forwarded from the caller; channels write disjoint parts of `dx`.
             unsafe { scatter(g, band, rows, out, c0..c1) };
@@ -231,7 +234,7 @@ multiversioned! {
         g: &ConvGeometry,
         band: Band,
         cols: &[f32],
-        out: SharedPtr,
+        out: &DisjointOut,
         channels: std::ops::Range<usize>,
     ) / scatter_plain {
         let [_, ih, iw] = g.input;
@@ -264,12 +267,7 @@ multiversioned! {
                         let len = (hi - lo - 1) * sw + 1;
                         // SAFETY: `start .. start + len` lies in row `iy` of this channel (from
                         // `reached`), which the caller lets this band write.
-                        let dst = unsafe {
-                            std::slice::from_raw_parts_mut(
-                                out.get().add(channel + iy as usize * iw + start as usize),
-                                len,
-                            )
-                        };
+                        let dst = unsafe { out.slice(channel + iy as usize * iw + start as usize, len) };
                         add_strided(dst, src, sw);
                     }
                 }
@@ -325,7 +323,7 @@ fn add_every_second(dst: &mut [f32], src: &[f32]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::test_support::{assert_matches, geometry_2d, values};
+    use crate::kernels::test_support::{assert_matches, at_thread_counts, geometry_2d, values};
 
     /// The definition, one term at a time in f64.
     fn naive(g: &ConvGeometry, dy: &[f32], w: &[f32]) -> Vec<f32> {
@@ -373,9 +371,12 @@ mod tests {
     fn check(g: ConvGeometry, tile_floats: usize, min_positions: usize) {
         let dy = values(g.batch * g.out_channels * g.output_len(), 5);
         let w = values(g.weight_len(), 6);
-        let fast = conv_adjoint_tiled(&g, &dy, &w, tile_floats, min_positions);
         let slow = naive(&g, &dy, &w);
-        assert_matches(&format!("{g:?} tiles of {tile_floats}"), &fast, &slow);
+        at_thread_counts(|threads| {
+            let fast = conv_adjoint_tiled(&g, &dy, &w, tile_floats, min_positions);
+            let what = format!("{g:?} tiles of {tile_floats} on {threads} threads");
+            assert_matches(&what, &fast, &slow);
+        });
     }
 
     #[test]
@@ -423,7 +424,7 @@ mod tests {
         let x = values(g.batch * g.in_channels * g.input_len(), 9);
         let dy = values(g.batch * g.out_channels * g.output_len(), 10);
         let w = values(g.weight_len(), 11);
-        let y = super::super::conv_forward::conv_forward(&g, &x, &w);
+        let y = crate::kernels::conv::forward::conv_forward(&g, &x, &w);
         let dx = conv_adjoint(&g, &dy, &w);
         let dot = |a: &[f32], b: &[f32]| {
             a.iter()

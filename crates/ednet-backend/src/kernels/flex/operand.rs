@@ -8,12 +8,12 @@ use burn::tensor::{DType, Tensor};
 use burn_flex::FlexTensor;
 
 /// The autodiff backend the kernels record their operations on.
-pub(super) type Ad = Autodiff<Flex>;
+pub(in crate::kernels) type Ad = Autodiff<Flex>;
 /// A float primitive of [`Ad`].
-pub(super) type AdTensor = FloatTensor<Ad>;
+pub(in crate::kernels) type AdTensor = FloatTensor<Ad>;
 
 /// A tensor as a plain or an autodiff burn-flex tensor of f32.
-pub(super) enum Operand {
+pub(in crate::kernels) enum Operand {
     /// A burn-flex tensor.
     Plain(FlexTensor),
     /// An autodiff burn-flex tensor.
@@ -22,8 +22,8 @@ pub(super) enum Operand {
 
 /// `t` as an [`Operand`], or `None` when it is on another backend, not f32, or the calling
 /// thread is inside [`super::with_burn_ops`].
-pub(super) fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
-    if super::burn_ops_only() {
+pub(in crate::kernels) fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
+    if crate::kernels::burn_ops_only() {
         return None;
     }
     let is_f32 = |t: &FlexTensor| t.dtype() == DType::F32;
@@ -38,12 +38,12 @@ pub(super) fn operand<const D: usize>(t: &Tensor<D>) -> Option<Operand> {
 
 /// Whether `t` is a tracked (`Some(true)`) or plain (`Some(false)`) burn-flex f32 tensor,
 /// without keeping a second reference to it; `None` when it is not an [`Operand`].
-pub(super) fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
+pub(in crate::kernels) fn kind<const D: usize>(t: &Tensor<D>) -> Option<bool> {
     operand(t).map(|o| matches!(o, Operand::Tracked(_)))
 }
 
 /// `t`'s burn-flex primitive when it is a plain burn-flex f32 tensor.
-pub(super) fn plain<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
+pub(in crate::kernels) fn plain<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
     match operand(t)? {
         Operand::Plain(p) => Some(p),
         Operand::Tracked(_) => None,
@@ -51,7 +51,7 @@ pub(super) fn plain<const D: usize>(t: &Tensor<D>) -> Option<FlexTensor> {
 }
 
 /// `t`'s autodiff primitive when it is an autodiff burn-flex f32 tensor.
-pub(super) fn tracked<const D: usize>(t: &Tensor<D>) -> Option<AdTensor> {
+pub(in crate::kernels) fn tracked<const D: usize>(t: &Tensor<D>) -> Option<AdTensor> {
     match operand(t)? {
         Operand::Tracked(p) => Some(p),
         Operand::Plain(_) => None,
@@ -79,9 +79,9 @@ mod tests {
     fn inside_with_burn_ops_nothing_is_an_operand_and_the_setting_is_restored() {
         let device = Device::flex();
         let x = Tensor::<2>::ones([2, 3], &device);
-        super::super::with_burn_ops(|| {
+        crate::kernels::with_burn_ops(|| {
             assert!(operand(&x).is_none());
-            super::super::with_burn_ops(|| assert!(operand(&x).is_none()));
+            crate::kernels::with_burn_ops(|| assert!(operand(&x).is_none()));
             // Still off after the nested call ends.
             assert!(operand(&x).is_none());
             // Another thread keeps the kernels.
@@ -92,7 +92,7 @@ mod tests {
         });
         assert!(plain(&x).is_some());
         let panicked =
-            std::panic::catch_unwind(|| super::super::with_burn_ops(|| panic!("inside")));
+            std::panic::catch_unwind(|| crate::kernels::with_burn_ops(|| panic!("inside")));
         assert!(panicked.is_err());
         assert!(plain(&x).is_some(), "a panic inside restores the kernels");
     }

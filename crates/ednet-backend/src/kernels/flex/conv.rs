@@ -1,6 +1,6 @@
 //! The burn-flex operations behind [`super`]: forward passes and input gradients with
-//! [`conv_forward`](super::conv_forward), weight gradients with
-//! [`weight_grad`](super::weight_grad), recorded as autodiff operations on autodiff tensors.
+//! [`conv_forward`](crate::kernels::conv::forward), weight gradients with
+//! [`weight_grad`](crate::kernels::conv::weight_grad), recorded as autodiff operations on autodiff tensors.
 //!
 //! Every map here is a plain convolution of some tensor with some kernel:
 //! - a convolution's forward, and a transposed convolution's input gradient (the adjoint of a
@@ -10,7 +10,7 @@
 //!   `dilation * (k - 1) - padding`.
 //!
 //! The strided transposed cases (a transposed convolution's forward, a convolution's input
-//! gradient) are the strided convolution's adjoint, [`conv_adjoint`](super::conv_adjoint);
+//! gradient) are the strided convolution's adjoint, [`conv_adjoint`](crate::kernels::conv::adjoint);
 //! only 3-D ones strided in depth stay with Burn's kernels.
 //!
 //! Each entry point returns the caller's input tensor in `Err` when it does not apply (another
@@ -29,11 +29,12 @@ use burn_autodiff::grads::Gradients;
 use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
-use super::conv_adjoint;
-use super::conv_forward::conv_forward;
-use super::flex_operand::{Ad, AdTensor, Operand, operand};
-use super::pointwise::build;
-use super::weight_grad::{ConvGeometry, conv_weight_grad};
+use crate::kernels::conv::adjoint;
+use crate::kernels::conv::forward::conv_forward;
+use crate::kernels::conv::geometry::ConvGeometry;
+use crate::kernels::conv::weight_grad::conv_weight_grad;
+use crate::kernels::flex::operand::{Ad, AdTensor, Operand, operand};
+use crate::kernels::pointwise::build;
 
 /// Stride, padding (before, after) and dilation of a convolution, spatial axes as (depth,
 /// height, width).
@@ -146,15 +147,17 @@ fn swap_and_flip(weight: FlexTensor) -> FlexTensor {
     let taps: usize = (2..shape.num_dims()).map(|i| shape[i]).product();
     let weight = weight.to_contiguous();
     let w = weight.as_slice::<f32>().expect("contiguous f32");
-    // Each output row `b` is written whole: `a_len` runs of `taps` values.
-    let out = build(w.len(), a_len * taps, 1, |b, row| {
-        for a in 0..a_len {
-            let src = &w[(a * b_len + b) * taps..][..taps];
-            for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
-                dst.write(*value);
+    // SAFETY: each row `b` is written whole, `a_len` runs of `taps` values.
+    let out = unsafe {
+        build(w.len(), a_len * taps, 1, |b, row| {
+            for a in 0..a_len {
+                let src = &w[(a * b_len + b) * taps..][..taps];
+                for (dst, value) in row[a * taps..][..taps].iter_mut().zip(src.iter().rev()) {
+                    dst.write(*value);
+                }
             }
-        }
-    });
+        })
+    };
     let mut dims: Vec<usize> = (0..shape.num_dims()).map(|i| shape[i]).collect();
     dims.swap(0, 1);
     FlexTensor::from_data(TensorData::new(out, dims))
@@ -228,11 +231,11 @@ fn strided_adjoint(
         padding: h.padding.map(|p| p.0),
         dilation: h.dilation,
     };
-    if groups != 1 || !conv_adjoint::applies(&g) || dy_shape[1] != g.out_channels {
+    if groups != 1 || !adjoint::applies(&g) || dy_shape[1] != g.out_channels {
         return None;
     }
     let (dyc, wc) = (dy.to_contiguous(), w.to_contiguous());
-    let values = conv_adjoint::conv_adjoint(
+    let values = adjoint::conv_adjoint(
         &g,
         dyc.as_slice::<f32>().expect("contiguous f32"),
         wc.as_slice::<f32>().expect("contiguous f32"),
@@ -278,7 +281,7 @@ fn apply<B: ConvBackward, const D: usize>(
 }
 
 /// A 2-D convolution without bias; `Err(x)` when the tensors are not burn-flex f32 tensors.
-pub(super) fn conv2d(
+pub(in crate::kernels) fn conv2d(
     x: Tensor<4>,
     weight: Tensor<4>,
     options: ConvOptions<2>,
@@ -287,7 +290,7 @@ pub(super) fn conv2d(
 }
 
 /// A 3-D convolution without bias; `Err(x)` as for [`conv2d`].
-pub(super) fn conv3d(
+pub(in crate::kernels) fn conv3d(
     x: Tensor<5>,
     weight: Tensor<5>,
     options: ConvOptions<3>,
@@ -296,7 +299,7 @@ pub(super) fn conv3d(
 }
 
 /// A 2-D transposed convolution without bias; `Err(x)` as for [`conv2d`].
-pub(super) fn conv_transpose2d(
+pub(in crate::kernels) fn conv_transpose2d(
     x: Tensor<4>,
     weight: Tensor<4>,
     options: ConvTransposeOptions<2>,
