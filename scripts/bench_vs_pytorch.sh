@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # Same-moment comparison of ednet-bench (burn-flex) with scripts/pytorch_bench.py (PyTorch CPU)
 # and, for inference, scripts/onnx_bench.py (the same PyTorch network exported to ONNX, run by
-# ONNX Runtime's CPU provider): the sides alternate process by process, ROUNDS times per
+# ONNX Runtime's CPU provider and by OpenVINO's CPU plugin: 2 inference threads, the latency
+# hint, f32 inference precision): the sides alternate process by process, ROUNDS times per
 # measurement, so that a busy or throttled machine slows all alike. Prints one table row per
 # measurement and anchor: the median over rounds of each side's per-process median (of 3
 # runs), the median over rounds of the per-round ratio with its range, and peak RSS.
 #
 # Usage: scripts/bench_vs_pytorch.sh [ROUNDS]   (default 5; needs `cargo build --release`
-#        and python3 with torch, onnx, onnxscript and onnxruntime; EDNET_BENCH=PATH times
-#        another ednet-bench binary; NO_ONNX=1 skips ONNX Runtime)
+#        and python3 with torch, onnx, onnxscript, onnxruntime and openvino; EDNET_BENCH=PATH
+#        times another ednet-bench binary; NO_ONNX=1 skips ONNX Runtime and OpenVINO,
+#        NO_OPENVINO=1 OpenVINO alone)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-5}
@@ -16,6 +18,7 @@ bench=${EDNET_BENCH:-target/release/ednet-bench}
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 onnx=$([ -z "${NO_ONNX:-}" ] && echo 1 || echo "")
+openvino=$([ -n "$onnx" ] && [ -z "${NO_OPENVINO:-}" ] && echo 1 || echo "")
 
 row() { # kind height width batch
   local kind=$1 h=$2 w=$3 b=$4 model="$out/ednet-$2x$3.onnx"
@@ -24,6 +27,7 @@ row() { # kind height width batch
     python3 scripts/onnx_bench.py export --height "$h" --width "$w" --out "$model" 2> "$out/export.log" ||
       { echo "ONNX export failed:" >&2; tail -5 "$out/export.log" >&2; exit 1; }
     anchors="torch onnx"
+    [ -n "$openvino" ] && anchors="$anchors openvino"
   fi
   for r in $(seq "$rounds"); do
     "$bench" "$kind" --height "$h" --width "$w" --batch "$b" --threads 2 --runs 3 --json "$out/ours-$r.json" > /dev/null
@@ -31,6 +35,10 @@ row() { # kind height width batch
       --json "$out/torch-$r.json" > /dev/null
     if [[ $anchors == *onnx* ]]; then
       python3 scripts/onnx_bench.py infer --model "$model" --runs 3 --json "$out/onnx-$r.json" > /dev/null
+    fi
+    if [[ $anchors == *openvino* ]]; then
+      python3 scripts/onnx_bench.py infer --runtime openvino --model "$model" --runs 3 \
+        --json "$out/openvino-$r.json" > /dev/null
     fi
   done
   for anchor in $anchors; do
@@ -43,7 +51,7 @@ ms = lambda runs: [r["median_ms"] for r in runs]
 ratios = [a / t for a, t in zip(ms(ours), ms(theirs))]
 rss = lambda runs: max(r["peak_rss_mb"] for r in runs)
 name = "training step" if kind == "train" else "inference"
-label = {"torch": "PyTorch", "onnx": "ONNX Runtime"}[anchor]
+label = {"torch": "PyTorch", "onnx": "ONNX Runtime", "openvino": "OpenVINO (f32)"}[anchor]
 print(f"| {name} {h} x {w}, batch {b} | {label} | {statistics.median(ms(ours)):,.0f} ms | "
       f"{statistics.median(ms(theirs)):,.0f} ms | {statistics.median(ratios):.2f} "
       f"({min(ratios):.2f}-{max(ratios):.2f}) | {rss(ours):,.0f} / {rss(theirs):,.0f} MB |")

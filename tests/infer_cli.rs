@@ -106,7 +106,10 @@ fn bad_input_gives_clear_errors() {
             "nope.safetensors",
         ),
         (with(&[("--left", "missing.png")]), "missing.png"),
-        (with(&[("--backend", "tpu")]), "unknown backend"),
+        (
+            with(&[("--backend", "tpu")]),
+            "invalid value 'tpu' for '--backend",
+        ),
         (with(&[("--variant", "NS")]), "unexpected: conv_compress"),
         (with(&[("--max-disp", "100")]), "multiple of 8"),
     ];

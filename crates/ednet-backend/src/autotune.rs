@@ -1,9 +1,8 @@
 //! How hard CubeCL autotunes on the GPU backends. Autotuning compiles and times every
 //! candidate kernel of each new operation shape (13 for a forward convolution). On a software
 //! Vulkan device (Mesa's lavapipe, an adapter of type CPU) each candidate takes up to seconds
-//! and its timing says nothing about a GPU: measured on lavapipe, the first 64 x 128 forward
-//! pass spent over 5 minutes tuning with CubeCL's defaults and 107 s with [`light_autotune`].
-//! So on a software device tuning is cut to its minimum; on a real GPU nothing changes.
+//! and its timing says nothing about a GPU, while tuning with CubeCL's defaults dominates a
+//! test run's time (docs/gpu.md). So on a software device tuning is cut to its minimum; on a real GPU nothing changes.
 
 use cubecl_runtime::config::autotune::AutotuneLevel;
 use cubecl_runtime::config::{CubeClRuntimeConfig, RuntimeConfig};

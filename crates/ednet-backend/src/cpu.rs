@@ -2,14 +2,14 @@
 //!
 //! An untrained or partly trained network produces subnormal floats (|x| < 1.2e-38) in
 //! some layers; on x86-64 every arithmetic operation on one takes a slow microcode path, which
-//! made inference with some random initialisations 4-5 times slower here. Like PyTorch's
+//! made inference with some random initialisations several times slower. Like PyTorch's
 //! `torch.set_flush_denormal(True)`, [`flush_denormals`] turns them into zeros (FTZ and DAZ
 //! flags), which changes results by less than 1.2e-38 per value.
 //!
 //! The network's activations are tens to hundreds of megabytes each, allocated and freed many
 //! times per step. glibc's allocator serves such blocks with fresh `mmap`s and returns them to
-//! the system when freed, so every step pays for page faults, zeroing and TLB shootdowns (18 %
-//! of a training step's CPU time was spent in the kernel). [`keep_freed_memory`] makes it keep
+//! the system when freed, so every step pays for page faults, zeroing and TLB shootdowns (a large
+//! share of a training step's CPU time spent in the kernel). [`keep_freed_memory`] makes it keep
 //! freed memory for reuse instead.
 
 /// Makes the calling thread flush subnormal floats to zero (x86-64: the MXCSR FTZ and DAZ

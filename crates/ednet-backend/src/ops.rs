@@ -74,8 +74,8 @@ pub fn stack_last(planes: Vec<Tensor<3>>) -> Tensor<4> {
 /// `y` (`[N, C, ...]`) with plain row-major strides when it has a single channel, else `y`
 /// unchanged; the values are the same. CubeCL's convolutions return a one-channel output as a
 /// view of an NHWC result (a unit axis with an unusual stride), and wgpu's fused kernels that
-/// consume such a view with a tracked weight upstream read the wrong memory (measured on
-/// lavapipe: `relu(4 conv1x1(x))` off by relative L2 ~5, the values shifted by three elements).
+/// consume such a view with a tracked weight upstream read the wrong memory (seen on
+/// lavapipe: `relu(4 conv1x1(x))` with its values shifted by three elements).
 /// A reshape to `[N, rest]` and back gives the tensor plain strides. On contiguous tensors
 /// (every CPU backend) both reshapes are views.
 pub fn restride_single_channel<const D: usize>(y: Tensor<D>) -> Tensor<D> {

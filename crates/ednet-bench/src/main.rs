@@ -2,6 +2,7 @@
 //! that the peak resident memory belongs to that measurement alone.
 
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -66,10 +67,14 @@ enum Command {
     Profile(Common),
 }
 
-fn main() -> Result<()> {
-    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
-    env_logger::init();
-    match Cli::parse().command {
+fn main() -> ExitCode {
+    ednet_cli::main_of("ednet-bench", || {
+        run(Cli::parse()).map(|()| ExitCode::SUCCESS)
+    })
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
         Command::Infer(c) => bench(c, Kind::Inference),
         Command::Train(c) => bench(c, Kind::TrainStep),
         Command::ForwardBackward(c) => bench(c, Kind::ForwardBackward),
@@ -95,15 +100,9 @@ fn input(c: &Common, seed: usize, device: &Device) -> Tensor<4> {
     )
 }
 
-/// CPU threads unless `--threads` says otherwise: 0, one per core.
-const DEFAULT_THREADS: usize = 0;
-
-/// The number of CPU threads `--threads` (else [`DEFAULT_THREADS`]) gives: 0 is one per core.
+/// The number of CPU threads: `--threads`, one per core when it is 0 or absent.
 fn threads_in_use(run_on: &BackendArgs) -> usize {
-    match run_on.threads_or(DEFAULT_THREADS) {
-        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
-        n => n,
-    }
+    run_on.cpu.count()
 }
 
 /// What one timed run does.
@@ -152,7 +151,7 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
         bail!("--height and --width must be multiples of 64 and --runs at least 1");
     }
     c.run_on
-        .configure_cpu(DEFAULT_THREADS)
+        .configure_cpu(0)
         .context("setting up the CPU runtime")?;
     let backend = c.run_on.backend_or(BackendKind::Flex);
     let threads = threads_in_use(&c.run_on);
@@ -285,7 +284,7 @@ fn sync(t: Tensor<4>) {
 /// the stages before it.
 fn profile(c: Common) -> Result<()> {
     c.run_on
-        .configure_cpu(DEFAULT_THREADS)
+        .configure_cpu(0)
         .context("setting up the CPU runtime")?;
     let device = inference_device(c.run_on.backend_or(BackendKind::Flex))?;
     let m = EdNet::new(&EdNetConfig::default(), &device);

@@ -1,7 +1,7 @@
 //! Dataset verification (`ednet-data check`) and disparity statistics (`ednet-data stats`).
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Mutex, PoisonError};
 
 use serde::Serialize;
 
@@ -142,25 +142,28 @@ pub fn check_samples(samples: &[StereoSample], max_disp: f32, threads: usize) ->
             });
         }
     });
-    let mut report = report.into_inner().expect("check report poisoned");
+    // A lock is poisoned only by a panic while it is held, which the scope has already passed
+    // on; each update under it is one push or count, so what is there is whole.
+    let mut report = report.into_inner().unwrap_or_else(PoisonError::into_inner);
     report.missing.sort();
     report.corrupt.sort();
     report.size_mismatches.sort();
     report
 }
 
+/// The report, whole even after another thread's panic (see [`check_samples`]).
+fn lock(report: &Mutex<SplitReport>) -> std::sync::MutexGuard<'_, SplitReport> {
+    report.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 fn check_one(sample: &StereoSample, max_disp: f32, report: &Mutex<SplitReport>) {
     let missing: Vec<PathBuf> = sample.files().filter(|p| !p.is_file()).cloned().collect();
     if !missing.is_empty() {
-        report
-            .lock()
-            .expect("check report poisoned")
-            .missing
-            .extend(missing);
+        lock(report).missing.extend(missing);
         return;
     }
     let outcome = read_sample(sample);
-    let mut r = report.lock().expect("check report poisoned");
+    let mut r = lock(report);
     match outcome {
         Ok((_, _, disparity)) => {
             r.readable += 1;

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
+use ednet_cli::ThreadArgs;
 
 use ednet_data::augment::StereoViews;
 use ednet_data::augment::config::{AugmentSection, Preset, TrainingView};
@@ -28,15 +29,6 @@ struct Cli {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
-enum Layout {
-    Sceneflow,
-    Kitti2012,
-    Kitti2015,
-    Middlebury,
-    Eth3d,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
 enum CheckLayout {
     Sceneflow,
     Kitti2012,
@@ -46,19 +38,6 @@ enum CheckLayout {
     List,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum PresetArg {
-    Aanet,
-    Raft,
-    None,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum PassArg {
-    Final,
-    Clean,
-}
-
 #[derive(Subcommand)]
 enum Command {
     /// Render a synthetic stereo dataset with exact ground truth, in the exact layout of
@@ -66,7 +45,7 @@ enum Command {
     Synth {
         /// Dataset layout to write.
         #[arg(long, value_enum)]
-        layout: Layout,
+        layout: SynthLayout,
         /// Output root (created if needed).
         #[arg(long)]
         out: PathBuf,
@@ -98,16 +77,16 @@ enum Command {
         list: Option<PathBuf>,
         /// Scene Flow pass.
         #[arg(long, value_enum, default_value = "final")]
-        pass: PassArg,
+        pass: Pass,
         /// Scene Flow exclusion list.
         #[arg(long)]
         exclude: Option<PathBuf>,
         /// Disparities at or above this are counted as outside the evaluated range.
         #[arg(long, default_value_t = 192.0)]
         max_disp: f32,
-        /// Decoding threads.
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
+        /// Decoding threads (`--threads`).
+        #[command(flatten)]
+        cpu: ThreadArgs,
         /// Write one JSON object to this file instead of printing a table (`-`: standard
         /// output; a bare `--json`, the old form, means `-`).
         #[arg(long, num_args = 0..=1)]
@@ -139,7 +118,7 @@ enum Command {
         config: Option<PathBuf>,
         /// Preset for --grid (default: the config's [augment], else aanet).
         #[arg(long, value_enum)]
-        preset: Option<PresetArg>,
+        preset: Option<Preset>,
         /// Seed of the --grid draws.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -162,15 +141,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
-    env_logger::init();
-    match run(Cli::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("ednet-data: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    ednet_cli::main_of("ednet-data", || run(Cli::parse()))
 }
 
 fn run(cli: Cli) -> Result<ExitCode> {
@@ -183,13 +154,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
             width,
             seed,
         } => {
-            let layout = match layout {
-                Layout::Sceneflow => SynthLayout::SceneFlow,
-                Layout::Kitti2012 => SynthLayout::Kitti2012,
-                Layout::Kitti2015 => SynthLayout::Kitti2015,
-                Layout::Middlebury => SynthLayout::Middlebury,
-                Layout::Eth3d => SynthLayout::Eth3d,
-            };
             let report = write_tree(&SynthRequest {
                 layout,
                 out: out.clone(),
@@ -214,13 +178,10 @@ fn run(cli: Cli) -> Result<ExitCode> {
             pass,
             exclude,
             max_disp,
-            threads,
+            cpu,
             json,
         } => {
-            let pass = match pass {
-                PassArg::Final => Pass::Final,
-                PassArg::Clean => Pass::Clean,
-            };
+            let threads = cpu.count();
             let (spec, splits) = match layout {
                 CheckLayout::Sceneflow => (
                     DatasetSpec::Sceneflow {
@@ -305,11 +266,6 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 disparity: disp,
                 right_disparity: None,
                 evaluation: Default::default(),
-            });
-            let preset = preset.map(|p| match p {
-                PresetArg::Aanet => Preset::Aanet,
-                PresetArg::Raft => Preset::Raft,
-                PresetArg::None => Preset::None,
             });
             match (ops, grid) {
                 (Some(ops), None) => {

@@ -24,6 +24,30 @@ pub enum SynthLayout {
     Eth3d,
 }
 
+ednet_cli::value_enum!(SynthLayout);
+
+impl SynthLayout {
+    /// Every layout.
+    pub const ALL: [SynthLayout; 5] = [
+        SynthLayout::SceneFlow,
+        SynthLayout::Kitti2012,
+        SynthLayout::Kitti2015,
+        SynthLayout::Middlebury,
+        SynthLayout::Eth3d,
+    ];
+
+    /// The layout's name on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            SynthLayout::SceneFlow => "sceneflow",
+            SynthLayout::Kitti2012 => "kitti2012",
+            SynthLayout::Kitti2015 => "kitti2015",
+            SynthLayout::Middlebury => "middlebury",
+            SynthLayout::Eth3d => "eth3d",
+        }
+    }
+}
+
 /// What to generate.
 #[derive(Debug, Clone)]
 pub struct SynthRequest {

@@ -19,8 +19,9 @@
 //!   error).
 
 use std::fmt::Write;
+use std::path::PathBuf;
 
-use ednet_data::dataset::DatasetSpec;
+use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, MiddleburyResolution};
 use serde_json::{Map, Value, json};
 
 use crate::metrics::{ErrorCounts, SizeMismatch};
@@ -38,6 +39,8 @@ pub enum Benchmark {
     Eth3d,
 }
 
+ednet_cli::value_enum!(Benchmark);
+
 impl Benchmark {
     /// Every benchmark.
     pub const ALL: [Benchmark; 4] = [
@@ -46,8 +49,6 @@ impl Benchmark {
         Benchmark::Middlebury,
         Benchmark::Eth3d,
     ];
-    /// Their names, in the order of [`Benchmark::ALL`].
-    pub const NAMES: [&'static str; 4] = ["kitti2015", "kitti2012", "middlebury", "eth3d"];
 
     /// The name used in configs and on the command line.
     pub fn name(self) -> &'static str {
@@ -56,6 +57,18 @@ impl Benchmark {
             Benchmark::Kitti2012 => "kitti2012",
             Benchmark::Middlebury => "middlebury",
             Benchmark::Eth3d => "eth3d",
+        }
+    }
+
+    /// The benchmark's dataset under `root`: KITTI with its `disp_occ*` ground truth (the
+    /// devkits' "all"), Middlebury at `resolution` (else the one present, else H).
+    pub fn dataset(self, root: PathBuf, resolution: Option<MiddleburyResolution>) -> DatasetSpec {
+        let ground_truth = KittiGroundTruth::Occ;
+        match self {
+            Benchmark::Kitti2015 => DatasetSpec::Kitti2015 { root, ground_truth },
+            Benchmark::Kitti2012 => DatasetSpec::Kitti2012 { root, ground_truth },
+            Benchmark::Middlebury => DatasetSpec::Middlebury { root, resolution },
+            Benchmark::Eth3d => DatasetSpec::Eth3d { root },
         }
     }
 
@@ -88,7 +101,7 @@ impl std::str::FromStr for Benchmark {
             .ok_or_else(|| {
                 format!(
                     "unknown benchmark {s:?}: expected one of {}",
-                    Benchmark::NAMES.join(", ")
+                    Benchmark::ALL.map(Benchmark::name).join(", ")
                 )
             })
     }
@@ -637,7 +650,11 @@ mod tests {
 
     #[test]
     fn benchmark_names_parse_back() {
-        for (b, name) in Benchmark::ALL.into_iter().zip(Benchmark::NAMES) {
+        for (b, name) in
+            Benchmark::ALL
+                .into_iter()
+                .zip(["kitti2015", "kitti2012", "middlebury", "eth3d"])
+        {
             assert_eq!(name.parse::<Benchmark>(), Ok(b));
         }
         assert!("kitti2016".parse::<Benchmark>().is_err());

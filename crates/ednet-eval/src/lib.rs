@@ -26,6 +26,7 @@ pub mod devkit;
 pub mod evaluate;
 pub mod inference;
 pub mod metrics;
+pub mod pairs;
 pub mod predictions;
 pub mod predictor;
 pub mod progress;

@@ -86,7 +86,7 @@ impl NetworkChoice {
         if !(weights.is_dir() && recorded.is_file()) {
             return Ok(EdNetConfig {
                 variant: self.variant.unwrap_or_default(),
-                max_disp: self.max_disp.unwrap_or(192),
+                max_disp: self.max_disp.unwrap_or(ednet_model::DEFAULT_MAX_DISP),
                 ..EdNetConfig::default()
             });
         }

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use crate::inference::predict_pair;
 use burn::tensor::Device;
+use ednet_data::dataset::Split;
 use ednet_data::disparity::write_kitti_disparity;
 use ednet_data::image_io::read_rgb;
 use ednet_data::sample::StereoSample;
@@ -13,6 +14,46 @@ use ednet_model::EdNet;
 use crate::devkit::Benchmark;
 use crate::evaluate::EvalError;
 use crate::predictions::for_kitti_png;
+
+/// The benchmarks with a submission layout here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SubmissionKind {
+    /// KITTI 2015 (`disp_0/NNNNNN_10.png`).
+    Kitti2015,
+    /// KITTI 2012 (flat `NNNNNN_10.png`).
+    Kitti2012,
+}
+
+impl SubmissionKind {
+    /// Both kinds.
+    pub const ALL: [SubmissionKind; 2] = [SubmissionKind::Kitti2015, SubmissionKind::Kitti2012];
+
+    /// The name on command lines (the benchmark's).
+    pub fn name(self) -> &'static str {
+        self.benchmark().name()
+    }
+
+    /// The benchmark submitted to.
+    pub fn benchmark(self) -> Benchmark {
+        match self {
+            SubmissionKind::Kitti2015 => Benchmark::Kitti2015,
+            SubmissionKind::Kitti2012 => Benchmark::Kitti2012,
+        }
+    }
+}
+
+ednet_cli::value_enum!(SubmissionKind);
+
+/// The test images of a submission, from the KITTI tree under `root` (`testing/`).
+pub fn submission_samples(
+    kind: SubmissionKind,
+    root: &Path,
+) -> Result<Vec<StereoSample>, EvalError> {
+    Ok(kind
+        .benchmark()
+        .dataset(root.to_path_buf(), None)
+        .index(Split::Test)?)
+}
 
 /// Where the prediction for the test image named `name` (`NNNNNN_10`) goes under `out`
 /// (KITTI 2015: `disp_0/`; KITTI 2012: flat).
@@ -75,5 +116,35 @@ mod tests {
             Path::new("/sub/000194_10.png")
         );
         assert!("kitti2016".parse::<Benchmark>().is_err());
+    }
+
+    #[test]
+    fn the_samples_of_a_submission_are_the_test_images_of_its_tree() {
+        use ednet_data::synth_tree::{SynthLayout, SynthRequest, write_tree};
+        let tmp = tempfile::tempdir().unwrap();
+        for (layout, kind) in [
+            (SynthLayout::Kitti2015, SubmissionKind::Kitti2015),
+            (SynthLayout::Kitti2012, SubmissionKind::Kitti2012),
+        ] {
+            let root = tmp.path().join(kind.name());
+            let request = SynthRequest {
+                layout,
+                out: root.clone(),
+                pairs: 3,
+                height: 24,
+                width: 40,
+                seed: 1,
+            };
+            let tree = write_tree(&request).unwrap();
+            let samples = submission_samples(kind, &root).unwrap();
+            assert_eq!(samples.len(), tree.test_pairs, "{}", kind.name());
+            assert!(
+                samples
+                    .iter()
+                    .all(|s| s.left.starts_with(root.join("testing")))
+            );
+        }
+        let err = submission_samples(SubmissionKind::Kitti2015, &tmp.path().join("none"));
+        assert!(err.unwrap_err().to_string().contains("none"));
     }
 }

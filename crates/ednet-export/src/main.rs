@@ -6,7 +6,6 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ednet_backend::cli::one_of;
 use ednet_backend::device::BackendKind;
 use ednet_data::fs::write_file_atomically;
 use ednet_eval::predictor::{NetworkChoice, Predictor};
@@ -41,7 +40,7 @@ struct Args {
     #[arg(long, default_value_t = DEFAULT_OPSET)]
     opset: i64,
     /// EDNet variant of the weights (default: a checkpoint directory's own, else F).
-    #[arg(long, value_parser = one_of::<Variant>(&Variant::NAMES))]
+    #[arg(long, value_enum, ignore_case = true)]
     variant: Option<Variant>,
     /// Maximum disparity the network was built for (default: a checkpoint directory's own,
     /// else 192).
@@ -50,16 +49,10 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("ednet-export: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    ednet_cli::main_of("ednet-export", || run(Args::parse()))
 }
 
-fn run(args: Args) -> Result<()> {
+fn run(args: Args) -> Result<ExitCode> {
     let options = ExportOptions {
         height: args.height,
         width: args.width,
@@ -86,5 +79,5 @@ fn run(args: Args) -> Result<()> {
         h = options.height,
         w = options.width,
     );
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }

@@ -26,6 +26,8 @@ pub enum Variant {
     F,
 }
 
+ednet_cli::value_enum!(Variant, aliases = |v| [v.paper_name()]);
+
 impl Variant {
     /// Every variant.
     pub const ALL: [Variant; 6] = [
@@ -37,9 +39,6 @@ impl Variant {
         Variant::F,
     ];
 
-    /// The paper's names, in the order of [`Variant::ALL`].
-    pub const NAMES: [&'static str; 6] = ["NRS", "NRCo", "NR", "NA", "NS", "F"];
-
     /// The paper's name (`EDNet-F` is `F`).
     pub fn name(self) -> &'static str {
         match self {
@@ -49,6 +48,18 @@ impl Variant {
             Variant::Na => "NA",
             Variant::Ns => "NS",
             Variant::F => "F",
+        }
+    }
+
+    /// The name with the network's (`EDNet-F`), which command lines accept too.
+    pub fn paper_name(self) -> &'static str {
+        match self {
+            Variant::Nrs => "EDNet-NRS",
+            Variant::NrCo => "EDNet-NRCo",
+            Variant::Nr => "EDNet-NR",
+            Variant::Na => "EDNet-NA",
+            Variant::Ns => "EDNet-NS",
+            Variant::F => "EDNet-F",
         }
     }
 
@@ -93,6 +104,10 @@ impl std::str::FromStr for Variant {
     }
 }
 
+/// The largest disparity of the paper's networks (full-resolution pixels), the default of
+/// `max_disp` wherever a network or an evaluation needs one.
+pub const DEFAULT_MAX_DISP: usize = 192;
+
 /// Configuration of an EDNet network.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -111,7 +126,7 @@ impl Default for EdNetConfig {
     fn default() -> Self {
         EdNetConfig {
             variant: Variant::F,
-            max_disp: 192,
+            max_disp: DEFAULT_MAX_DISP,
             error_maps_at: vec![0, 1, 2],
         }
     }
@@ -161,7 +176,10 @@ mod tests {
 
     #[test]
     fn names_are_the_variants_names_in_order_and_parse_back() {
-        for (variant, name) in Variant::ALL.into_iter().zip(Variant::NAMES) {
+        for (variant, name) in Variant::ALL
+            .into_iter()
+            .zip(["NRS", "NRCo", "NR", "NA", "NS", "F"])
+        {
             assert_eq!(variant.name(), name);
             assert_eq!(name.parse::<Variant>(), Ok(variant));
             assert_eq!(format!("EDNet-{name}").parse::<Variant>(), Ok(variant));

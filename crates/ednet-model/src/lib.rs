@@ -20,5 +20,5 @@ pub mod param_ids;
 pub mod summary;
 pub mod weights;
 
-pub use config::{EdNetConfig, Variant};
+pub use config::{DEFAULT_MAX_DISP, EdNetConfig, Variant};
 pub use model::{EdNet, MultiScale};

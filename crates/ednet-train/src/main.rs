@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ednet_backend::cli::{BackendArgs, one_of};
+use ednet_backend::cli::BackendArgs;
 use ednet_backend::cpu::configure_cpu_threads;
 use ednet_eval::metrics::Metrics;
 use ednet_train::config::TrainConfig;
@@ -42,7 +42,7 @@ struct Args {
     #[command(flatten)]
     run_on: BackendArgs,
     /// Progress display: a bar on terminals, plain lines in logs.
-    #[arg(long, value_parser = one_of::<ProgressMode>(&ProgressMode::NAMES), default_value = "auto")]
+    #[arg(long, value_enum, default_value = "auto")]
     progress: ProgressMode,
     /// Same as --progress quiet.
     #[arg(long)]
@@ -50,15 +50,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
-    env_logger::init();
-    match run(Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("ednet-train: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    ednet_cli::main_of("ednet-train", || run(Args::parse()))
 }
 
 /// The first Ctrl-C (or SIGTERM) asks the loop to checkpoint and stop after the current
@@ -77,15 +69,8 @@ fn stop_flag() -> Result<Arc<AtomicBool>> {
     Ok(flag)
 }
 
-fn run(mut args: Args) -> Result<ExitCode> {
-    if let Some(backend) = args.run_on.backend {
-        args.overrides
-            .push(format!("train.backend={:?}", backend.name()));
-    }
-    if let Some(threads) = args.run_on.threads {
-        args.overrides.push(format!("train.threads={threads}"));
-    }
-    let (config, run_dir) = match (&args.resume, &args.config) {
+fn run(args: Args) -> Result<ExitCode> {
+    let (mut config, run_dir) = match (&args.resume, &args.config) {
         (Some(dir), None) => (resume_config(dir, &args.overrides)?, dir.clone()),
         (Some(dir), Some(path)) => (
             resume_config_matching(dir, path, &args.overrides)?,
@@ -106,6 +91,13 @@ fn run(mut args: Args) -> Result<ExitCode> {
         }
         (None, None) => bail!("--config FILE or --resume RUN_DIR is required"),
     };
+    // --backend and --threads replace the config's values (on both sides of a
+    // --config/--resume comparison alike, so they are applied to its result).
+    config.train.backend = args.run_on.backend_or(config.train.backend);
+    config.train.threads = args.run_on.threads_or(config.train.threads);
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("with --backend / --threads: {e}"))?;
     configure_cpu_threads(config.train.threads).context("setting up the CPU runtime")?;
     let options = RunOptions {
         progress: if args.quiet {

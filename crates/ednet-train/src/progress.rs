@@ -21,24 +21,32 @@ pub enum ProgressMode {
 }
 
 impl ProgressMode {
-    /// Every mode, in the order of [`ProgressMode::NAMES`].
+    /// Every mode.
     pub const ALL: [ProgressMode; 4] = [
         ProgressMode::Auto,
         ProgressMode::Bar,
         ProgressMode::Plain,
         ProgressMode::Quiet,
     ];
-    /// The modes' names on command lines.
-    pub const NAMES: [&str; 4] = ["auto", "bar", "plain", "quiet"];
+    /// The mode's name on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProgressMode::Auto => "auto",
+            ProgressMode::Bar => "bar",
+            ProgressMode::Plain => "plain",
+            ProgressMode::Quiet => "quiet",
+        }
+    }
 }
+
+ednet_cli::value_enum!(ProgressMode);
 
 impl std::str::FromStr for ProgressMode {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Self::NAMES
-            .iter()
-            .position(|n| *n == s)
-            .map(|i| Self::ALL[i])
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
             .ok_or_else(|| {
                 format!("unknown progress mode {s:?}: expected auto, bar, plain or quiet")
             })

@@ -153,7 +153,7 @@ fn backend_and_threads_arguments_reach_the_recorded_configuration() {
         .output()
         .unwrap();
     assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown backend"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("invalid value 'tpu' for '--backend"));
     assert!(!dir.path().join("bad").exists());
 
     let run_dir = dir.path().join("run");

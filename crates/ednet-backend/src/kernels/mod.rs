@@ -1,8 +1,8 @@
 //! Fast operations on the CPU backend, each with Burn's signature and Burn's result.
 //!
 //! Burn's generic convolution backward computes the weight gradient as another convolution whose
-//! kernel is the whole output gradient, which burn-flex runs slowly (about 45 % of a training
-//! step). The convolutions here compute exactly what `burn::tensor::module::conv2d` (and
+//! kernel is the whole output gradient, which burn-flex runs slowly (the largest
+//! share of a training step). The convolutions here compute exactly what `burn::tensor::module::conv2d` (and
 //! `conv3d`, `conv_transpose2d`) computes; on burn-flex f32 tensors they run im2col + matrix
 //! products ([`conv::forward`]), and on autodiff burn-flex tensors they record an operation
 //! whose backward computes the weight gradient as tiled im2col + matrix products

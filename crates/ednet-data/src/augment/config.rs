@@ -21,7 +21,21 @@ pub enum Preset {
     None,
 }
 
+ednet_cli::value_enum!(Preset);
+
 impl Preset {
+    /// Every preset.
+    pub const ALL: [Preset; 3] = [Preset::Aanet, Preset::Raft, Preset::None];
+
+    /// The preset's name in configs and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Aanet => "aanet",
+            Preset::Raft => "raft",
+            Preset::None => "none",
+        }
+    }
+
     /// The preset's parameters.
     pub fn parameters(self) -> Augmentation {
         match self {

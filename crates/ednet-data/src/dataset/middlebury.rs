@@ -32,8 +32,10 @@ pub enum MiddleburyResolution {
 impl MiddleburyResolution {
     /// Every resolution.
     pub const ALL: [MiddleburyResolution; 3] = [Self::Q, Self::H, Self::F];
-    /// Their names, in the order of [`MiddleburyResolution::ALL`].
-    pub const NAMES: [&'static str; 3] = ["Q", "H", "F"];
+    /// The resolution's name on command lines (Q, H or F).
+    pub fn name(self) -> &'static str {
+        self.letter()
+    }
 
     /// The letter of the folder names (`trainingQ`).
     pub fn letter(self) -> &'static str {
@@ -44,6 +46,8 @@ impl MiddleburyResolution {
         }
     }
 }
+
+ednet_cli::value_enum!(MiddleburyResolution);
 
 impl std::str::FromStr for MiddleburyResolution {
     type Err = String;

@@ -29,7 +29,20 @@ pub enum Pass {
     Clean,
 }
 
+ednet_cli::value_enum!(Pass);
+
 impl Pass {
+    /// Both passes.
+    pub const ALL: [Pass; 2] = [Pass::Final, Pass::Clean];
+
+    /// The pass's name in configs and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Pass::Final => "final",
+            Pass::Clean => "clean",
+        }
+    }
+
     /// The folder name of this pass.
     pub fn folder(self) -> &'static str {
         match self {

@@ -27,22 +27,29 @@ pub enum Split {
 }
 
 impl Split {
-    /// The splits' names in configs and on command lines.
-    pub const NAMES: [&'static str; 4] = ["train", "train_all", "val", "test"];
+    /// Every split.
+    pub const ALL: [Split; 4] = [Split::Train, Split::TrainAll, Split::Val, Split::Test];
+
+    /// The split's name in configs and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::TrainAll => "train_all",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
 }
+
+ednet_cli::value_enum!(Split);
 
 impl std::str::FromStr for Split {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "train" => Ok(Split::Train),
-            "train_all" => Ok(Split::TrainAll),
-            "val" => Ok(Split::Val),
-            "test" => Ok(Split::Test),
-            _ => Err(format!(
-                "unknown split {s:?}: expected train, train_all, val or test"
-            )),
-        }
+        Split::ALL
+            .into_iter()
+            .find(|split| split.name() == s)
+            .ok_or_else(|| format!("unknown split {s:?}: expected train, train_all, val or test"))
     }
 }
 
@@ -259,7 +266,10 @@ mod split_name_tests {
 
     #[test]
     fn every_split_name_parses_to_a_distinct_split() {
-        let splits: Vec<Split> = Split::NAMES.iter().map(|n| n.parse().unwrap()).collect();
+        let splits: Vec<Split> = ["train", "train_all", "val", "test"]
+            .iter()
+            .map(|n| n.parse().unwrap())
+            .collect();
         for (i, a) in splits.iter().enumerate() {
             assert!(splits[..i].iter().all(|b| b != a), "{a:?} twice");
         }

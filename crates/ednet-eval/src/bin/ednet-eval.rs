@@ -16,10 +16,10 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ednet_backend::cli::{BackendArgs, one_of};
+use ednet_backend::cli::BackendArgs;
 
 use ednet_backend::device::BackendKind;
-use ednet_data::dataset::{DatasetSpec, KittiGroundTruth, MiddleburyResolution, Split};
+use ednet_data::dataset::{MiddleburyResolution, Split};
 use ednet_data::fs::write_output;
 use ednet_eval::Predictor;
 use ednet_eval::config::EvalConfig;
@@ -29,8 +29,8 @@ use ednet_eval::evaluate::{
 };
 use ednet_eval::progress::bar;
 use ednet_eval::report::EvalReport;
-use ednet_eval::submission::write_submission;
-use ednet_model::EdNetConfig;
+use ednet_eval::submission::{SubmissionKind, submission_samples, write_submission};
+use ednet_model::{DEFAULT_MAX_DISP, EdNetConfig};
 
 /// Evaluate EDNet checkpoints or saved predictions with the Scene Flow metrics (EPE,
 /// bad 1 px, bad 3 px, D1-all on valid pixels 0 < gt < max_disp, pooled over images) and,
@@ -47,7 +47,7 @@ struct Args {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Split to evaluate (default: val with --checkpoint, train_all with --dataset).
-    #[arg(long, value_parser = one_of::<Split>(&Split::NAMES))]
+    #[arg(long, value_enum)]
     split: Option<Split>,
     /// Evaluate at most this many images (0 = all).
     #[arg(long, default_value_t = 0)]
@@ -61,10 +61,10 @@ struct Args {
     gt: Option<PathBuf>,
     /// With --pred: evaluate under this benchmark's official protocol (no ground-truth cap;
     /// on KITTI, holes filled as the devkit does), the ground truth found under --root.
-    #[arg(long, requires_all = ["pred", "root"], value_parser = one_of::<Benchmark>(&Benchmark::NAMES))]
+    #[arg(long, requires_all = ["pred", "root"], value_enum)]
     dataset: Option<Benchmark>,
     /// With --dataset middlebury: Q, H or F (default: the one present under --root, else H).
-    #[arg(long, requires = "dataset", value_parser = one_of::<MiddleburyResolution>(&MiddleburyResolution::NAMES))]
+    #[arg(long, requires = "dataset", value_enum, ignore_case = true)]
     resolution: Option<MiddleburyResolution>,
     /// With --pred: count ground truth without prediction instead of failing.
     #[arg(long, requires = "pred")]
@@ -73,9 +73,9 @@ struct Args {
     /// sparse KITTI ground truth has no cap.
     #[arg(long)]
     max_disp: Option<usize>,
-    /// Write a KITTI submission of the test images: kitti2015 or kitti2012.
-    #[arg(long, requires_all = ["checkpoint", "root", "out"])]
-    submit: Option<String>,
+    /// Write a KITTI submission of the test images.
+    #[arg(long, requires_all = ["checkpoint", "root", "out"], value_enum)]
+    submit: Option<SubmissionKind>,
     /// With --submit or --dataset: the dataset root (KITTI: holding training/ and testing/).
     #[arg(long)]
     root: Option<PathBuf>,
@@ -100,15 +100,9 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
-    env_logger::init();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("ednet-eval: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    ednet_cli::main_of("ednet-eval", || {
+        run(Args::parse()).map(|()| ExitCode::SUCCESS)
+    })
 }
 
 fn write_outputs(report: &EvalReport, args: &Args) -> Result<()> {
@@ -149,36 +143,20 @@ fn load_predictor(
         .with_context(|| format!("--checkpoint {}", checkpoint.display()))
 }
 
-/// The dataset of a benchmark under `root` (KITTI with "all", `disp_occ*`, as its ground
-/// truth; Middlebury at `resolution`).
-fn benchmark_dataset(
-    benchmark: Benchmark,
-    root: PathBuf,
-    resolution: Option<MiddleburyResolution>,
-) -> DatasetSpec {
-    let ground_truth = KittiGroundTruth::Occ;
-    match benchmark {
-        Benchmark::Kitti2015 => DatasetSpec::Kitti2015 { root, ground_truth },
-        Benchmark::Kitti2012 => DatasetSpec::Kitti2012 { root, ground_truth },
-        Benchmark::Middlebury => DatasetSpec::Middlebury { root, resolution },
-        Benchmark::Eth3d => DatasetSpec::Eth3d { root },
-    }
-}
-
 fn run(args: Args) -> Result<()> {
     args.run_on
         .configure_cpu(0)
         .context("setting the number of threads")?;
     let backend = args.run_on.backend_or(BackendKind::Flex);
     if let (Some(pred), Some(gt)) = (&args.pred, &args.gt) {
-        let max_disp = args.max_disp.unwrap_or(192) as f32;
+        let max_disp = args.max_disp.unwrap_or(DEFAULT_MAX_DISP) as f32;
         let report = evaluate_predictions(pred, gt, max_disp, args.allow_missing)?;
         return write_outputs(&report, &args);
     }
     if let (Some(pred), Some(benchmark)) = (&args.pred, args.dataset) {
         let root = args.root.clone().expect("clap requires --root");
         let split = args.split.unwrap_or(Split::TrainAll);
-        let mut samples = benchmark_dataset(benchmark, root, args.resolution).index(split)?;
+        let mut samples = benchmark.dataset(root, args.resolution).index(split)?;
         if args.max_images > 0 {
             samples.truncate(args.max_images);
         }
@@ -195,8 +173,7 @@ fn run(args: Args) -> Result<()> {
             "give --checkpoint PATH (with --config or --submit), or --pred DIR with --gt DIR or --dataset NAME --root ROOT"
         );
     };
-    if let Some(benchmark) = &args.submit {
-        let benchmark: Benchmark = benchmark.parse().map_err(anyhow::Error::msg)?;
+    if let Some(kind) = args.submit {
         let root = args.root.clone().expect("clap requires --root");
         let out = args.out.clone().expect("clap requires --out");
         let model_config = match &args.config {
@@ -207,18 +184,12 @@ fn run(args: Args) -> Result<()> {
             None => EdNetConfig::default(),
         };
         let predictor = load_predictor(&checkpoint, &model_config, backend)?;
-        if !benchmark.is_kitti() {
-            bail!(
-                "--submit {}: only kitti2015 and kitti2012 have a submission layout here",
-                benchmark.name()
-            );
-        }
-        let samples = benchmark_dataset(benchmark, root, None).index(Split::Test)?;
+        let samples = submission_samples(kind, &root)?;
         let progress = bar(samples.len(), "images");
         let written = write_submission(
             predictor.model(),
             &samples,
-            benchmark,
+            kind.benchmark(),
             &out,
             predictor.device(),
             |_| progress.inc(1),

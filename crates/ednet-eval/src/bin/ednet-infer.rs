@@ -4,22 +4,21 @@
 //! With a camera's calibration, also depth maps and point clouds; with `--lr-check`, the
 //! right view's disparity and a confidence mask; always a rectification check.
 
-use std::collections::HashMap;
-use std::ffi::OsString;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use ednet_backend::cli::{BackendArgs, one_of};
+use ednet_backend::cli::BackendArgs;
 
 use ednet_backend::device::BackendKind;
 use ednet_data::image_io::{RgbImage, read_rgb};
 use ednet_eval::camera::depth::PointSelection;
 use ednet_eval::camera::outputs::{CameraOutputs, write_camera_outputs};
 use ednet_eval::camera::{Calibration, LengthUnit, read_calibration};
+use ednet_eval::pairs::{StereoPairPaths, stereo_pairs};
 use ednet_eval::predictions::write_prediction;
 use ednet_eval::predictor::{Disparity, NetworkChoice, Predictor};
 use ednet_eval::progress::bar;
@@ -52,7 +51,7 @@ struct Args {
     #[arg(long)]
     out: PathBuf,
     /// EDNet variant of the weights (default: a checkpoint directory's own, else F).
-    #[arg(long, value_parser = one_of::<Variant>(&Variant::NAMES))]
+    #[arg(long, value_enum, ignore_case = true)]
     variant: Option<Variant>,
     /// Maximum disparity the network was built for, a multiple of 8 (default: a checkpoint
     /// directory's own, else 192).
@@ -160,15 +159,9 @@ impl CameraArgs {
 }
 
 fn main() -> ExitCode {
-    // RUST_LOG=info (or debug, or e.g. wgpu_core=warn) shows Burn's, wgpu's and CubeCL's logs.
-    env_logger::init();
-    match run(Args::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("ednet-infer: error: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    ednet_cli::main_of("ednet-infer", || {
+        run(Args::parse()).map(|()| ExitCode::SUCCESS)
+    })
 }
 
 fn run(args: Args) -> Result<()> {
@@ -225,20 +218,12 @@ fn run(args: Args) -> Result<()> {
     outcome
 }
 
-/// One pair to run: its views and where its outputs go.
-struct PairPaths {
-    left: PathBuf,
-    right: PathBuf,
-    /// Output prefix (`PREFIX.pfm`, ...).
-    prefix: PathBuf,
-}
-
 /// The decoded views of every pair in order, each read on a thread of `scope` while the
 /// caller works on the one before (one pair ahead). The reader stops when the receiver is
 /// dropped.
 fn read_ahead<'scope>(
     scope: &'scope std::thread::Scope<'scope, '_>,
-    pairs: &'scope [PairPaths],
+    pairs: &'scope [StereoPairPaths],
 ) -> mpsc::IntoIter<Result<(RgbImage, RgbImage)>> {
     let (sender, receiver) = mpsc::sync_channel(1);
     scope.spawn(move || {
@@ -267,7 +252,7 @@ struct PairDone {
 /// Predicts one pair and writes its outputs.
 fn run_pair(
     predictor: &Predictor,
-    pair: &PairPaths,
+    pair: &StereoPairPaths,
     left: &RgbImage,
     right: &RgbImage,
     outputs: &CameraOutputs,
@@ -375,69 +360,4 @@ impl Throughput {
             "mean_network_ms_per_pair": self.mean_ms(self.network_seconds),
         })
     }
-}
-
-fn is_glob(pattern: &str) -> bool {
-    pattern.contains(['*', '?', '['])
-}
-
-/// Image files named by `spec`: a folder's PNG / JPEG files, a glob's matches, or one file.
-fn image_files(spec: &str) -> Result<Vec<PathBuf>> {
-    let path = Path::new(spec);
-    let mut files: Vec<PathBuf> = if path.is_dir() {
-        std::fs::read_dir(path)
-            .with_context(|| spec.to_string())?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.is_file()
-                    && p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                        matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")
-                    })
-            })
-            .collect()
-    } else if is_glob(spec) {
-        glob::glob(spec)
-            .with_context(|| format!("bad glob {spec:?}"))?
-            .filter_map(|p| p.ok())
-            .filter(|p| p.is_file())
-            .collect()
-    } else {
-        return Ok(vec![path.to_path_buf()]);
-    };
-    files.sort();
-    if files.is_empty() {
-        bail!("{spec}: no PNG or JPEG images");
-    }
-    Ok(files)
-}
-
-/// Every pair to run.
-fn stereo_pairs(left: &str, right: &str, out: &Path) -> Result<Vec<PairPaths>> {
-    let single = !Path::new(left).is_dir() && !is_glob(left);
-    if single {
-        return Ok(vec![PairPaths {
-            left: left.into(),
-            right: right.into(),
-            prefix: out.to_path_buf(),
-        }]);
-    }
-    let rights: HashMap<OsString, PathBuf> = image_files(right)?
-        .into_iter()
-        .filter_map(|p| Some((p.file_name()?.to_os_string(), p)))
-        .collect();
-    image_files(left)?
-        .into_iter()
-        .map(|l| {
-            let name = l.file_name().context("a file name")?.to_os_string();
-            let r = rights.get(&name).with_context(|| {
-                format!("{}: no right view of the same name in {right}", l.display())
-            })?;
-            let stem = l.file_stem().context("a file stem")?;
-            Ok(PairPaths {
-                left: l.clone(),
-                right: r.clone(),
-                prefix: out.join(stem),
-            })
-        })
-        .collect()
 }

@@ -115,9 +115,7 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// gradient within 1e-3 (relative L2 per tensor) or, where burn-flex itself is less stable
 /// than that, within 5 times burn-flex's own spread, measured in the same test: the batch in
 /// reverse sample order (every sum over the batch taken in another order), two one-ulp
-/// perturbations of the images, the step with Burn's own operations in place of
-/// `ednet_backend::kernels` (a second CPU implementation of every convolution and batch norm),
-/// and two nudges of the images that move burn-flex's prediction as far as the GPU's rounding
+/// perturbations of the images, and two nudges of the images that move burn-flex's prediction as far as the GPU's rounding
 /// moves it ([`at_gpu_rounding_level`]); the batch-norm running statistics after the pass
 /// within 1e-4 or 5 times that spread; and the trained parameters after Adam within 1e-6 of
 /// the CPU's Adam of the same gradients. burn-flex's spread is large for two kinds of tensors of
@@ -164,9 +162,11 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (cpu_loss - gpu_loss).abs() <= 1e-4 * cpu_loss,
         "{cpu_loss} vs {gpu_loss}"
     );
-    // burn-flex's own spread: the batch summed in another order, under one-ulp nudges, with
-    // Burn's own operations in place of ours (other blocking, other summation order), and
-    // under nudges that move its prediction as far as the GPU's rounding moves it.
+    // burn-flex's own spread, from perturbations of the inputs alone: the batch summed in
+    // another order, under one-ulp nudges, and under nudges that move its prediction as far
+    // as the GPU's rounding moves it. (Our kernels against Burn's own operations is not part
+    // of it: a fault in our CPU gradients would widen the bound it is checked by. Those are
+    // compared with Burn's on their own, in ednet-backend's and ednet-model's tests.)
     let mut perturbed: Vec<(GradientsParams, Statistics)> = [
         reversed(&batch),
         nudged(&batch, 0, 1.0),
@@ -178,10 +178,6 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (pass.grads, statistics)
     })
     .collect();
-    perturbed.push(ednet_backend::kernels::with_burn_ops(|| {
-        let (pass, statistics) = spread_pass(&batch);
-        (pass.grads, statistics)
-    }));
     let gpu_deviation = relative_l2(&gpu_prediction, &cpu_prediction);
     perturbed.extend(at_gpu_rounding_level(
         "prediction",
@@ -323,8 +319,8 @@ fn fixed_pattern(len: usize, salt: f32) -> Vec<f32> {
 
 /// The 2-D aggregation encoder alone (conv3_1 .. conv6_1), from the real cost volume of the
 /// tiny batch, with a loss weighting each of its four outputs by a fixed pattern: every
-/// parameter's gradient on the GPU within 1e-4 or 5 times burn-flex's own spread (Burn's
-/// operations in place of ours, a one-ulp nudge of the volume, and nudges that move the
+/// parameter's gradient on the GPU within 1e-4 or 5 times burn-flex's own spread (a one-ulp
+/// nudge of the volume, and nudges that move the
 /// outputs as far as the GPU's rounding does, [`at_gpu_rounding_level`]). The smallest graph
 /// that showed the step test's former failure: with one-ulp nudges alone, `conv4.bn1.bias` was
 /// 4.0e-3 off (77 x that spread), identically without Burn's kernel fusion, while an 8-ulp
@@ -369,13 +365,10 @@ fn the_aggregation_encoders_gradients_on_the_gpu_equal_the_cpus() {
     };
     let (expected, expected_outputs) = gradients(&model, &cpu, &volume);
     let (got, got_outputs) = gradients(&model.clone().fork(&gpu), &gpu, &volume);
-    let mut spread = vec![
-        errors(
-            &ednet_backend::kernels::with_burn_ops(|| gradients(&model, &cpu, &volume).0),
-            &expected,
-        ),
-        errors(&gradients(&model, &cpu, &nudged(0, 1.0)).0, &expected),
-    ];
+    let mut spread = vec![errors(
+        &gradients(&model, &cpu, &nudged(0, 1.0)).0,
+        &expected,
+    )];
     let gpu_deviation = relative_l2(&got_outputs, &expected_outputs);
     spread.extend(at_gpu_rounding_level(
         "encoder outputs",

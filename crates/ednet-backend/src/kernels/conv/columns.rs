@@ -55,7 +55,7 @@ pub(in crate::kernels) fn unfold_tile(
 multiversioned! {
     /// The copies of [`unfold_tile`] into `cols`, which holds exactly the tile's rows. Compiled
     /// for the widest vector unit: a strided convolution's rows are deinterleaved and short
-    /// rows moved a vector at a time (the copies took about 4 % of a training step as SSE2).
+    /// rows moved a vector at a time (as SSE2 the copies were a visible share of a step).
     ///
     /// # Safety
     /// None beyond the slices' bounds (a multiversioned function is `unsafe`).

@@ -21,9 +21,9 @@ use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::columns::unfold_tile;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
 
-/// Fewest input channels for which unfolding once measured faster (`cargo bench --bench
-/// volume`: 32 -> 32 and 32 -> 1 were faster, 1 -> 32 slower: with one input channel the
-/// unfolding is small, and the products are three times as many).
+/// Fewest input channels for which unfolding once pays (`cargo bench --bench volume`; see
+/// docs/kernels.md): with one input channel the unfolding is small, and the products are
+/// three times as many.
 const MIN_IN_CHANNELS: usize = 16;
 
 /// Whether this convolution runs here: enough input channels ([`MIN_IN_CHANNELS`]) and a

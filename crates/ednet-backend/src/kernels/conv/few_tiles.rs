@@ -23,8 +23,8 @@ const MIN_CHANNELS_PER_TASK: usize = 32;
 const FEW_TILES_PER_WORKER: usize = 4;
 
 /// Whether the weight gradient of `tiles` runs here: as [`applies`], and more than one tile
-/// (a single tile's product measured faster as one parallel product: 1024 -> 1024 at 5 x 10,
-/// 1.23x the time split by columns).
+/// (a single tile's product runs faster as one parallel product than split by columns; see
+/// docs/kernels.md).
 pub(in crate::kernels) fn applies_to_weight_grad(g: &ConvGeometry, tiles: &[Tile]) -> bool {
     tiles.len() > 1 && applies(g, tiles)
 }

@@ -14,7 +14,7 @@ use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
-/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
+/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) runs faster
 /// ([`crate::kernels::conv::winograd::use_for_forward`]) run as [`crate::kernels::conv::winograd::conv3x3`], 3-D ones that
 /// unfold each depth slice once ([`crate::kernels::conv::depth_slices::applies`]) as
 /// [`crate::kernels::conv::depth_slices::forward`].

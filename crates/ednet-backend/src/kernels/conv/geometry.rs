@@ -4,8 +4,8 @@
 
 /// Largest unfolded tile, in floats (256 KB; a tile is at least one output row, up to about
 /// 1.5 MB for EDNet's full-resolution layers). Tiles that stay in a core's L2 cache between
-/// being unfolded and being packed by the matrix product measured 5-15 % faster per training
-/// step and inference than 8 MB tiles, with 5-15 % less peak memory.
+/// being unfolded and being packed by the matrix product are faster than large ones and take
+/// less peak memory (docs/kernels.md).
 pub(in crate::kernels) const TILE_FLOATS: usize = 1 << 16;
 
 /// Shape and hyper-parameters of one convolution, spatial axes as (depth, height, width).

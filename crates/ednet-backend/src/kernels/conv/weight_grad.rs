@@ -21,7 +21,7 @@ use crate::kernels::buffers::uninit::written_by;
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
-/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) measured faster
+/// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) runs faster
 /// ([`crate::kernels::conv::winograd::use_for_weight_grad`]) run as
 /// [`crate::kernels::conv::winograd::conv3x3_weight_grad`], 3-D ones that unfold each depth slice once
 /// ([`crate::kernels::conv::depth_slices::applies`]) as [`crate::kernels::conv::depth_slices::weight_grad`].

@@ -40,8 +40,8 @@ fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> 
         };
         if blocks.len() >= 2 * workers {
             // Many blocks: each runs whole on one worker, taken as workers come free (fixed
-            // shares left a worker idle for up to a share of blocks, 10-20 % of the layer's
-            // time); a workspace per rayon job, reused by the blocks it runs.
+            // shares can leave a worker idle for up to a share of blocks); a workspace per
+            // rayon job, reused by the blocks it runs.
             blocks
                 .par_iter()
                 .for_each_init(Workspace::default, |ws, block| {

@@ -2,7 +2,7 @@
 //! multiplications per 2 x 2 output tile and channel pair instead of 36 (2.25x fewer), for the
 //! forward pass ([`conv3x3`]) and the weight gradient ([`conv3x3_weight_grad`]). Tested and
 //! used by [`super::forward::conv_forward`] and [`super::weight_grad::conv_weight_grad`]
-//! on the layers where it measured faster ([`use_for_forward`],
+//! on the layers where the benchmarks chose it ([`use_for_forward`],
 //! [`use_for_weight_grad`]).
 //!
 //! With `d` a 4 x 4 input patch and `g` a 3 x 3 kernel, the 2 x 2 output of correlating them is
@@ -69,7 +69,7 @@ const MIN_GRAD_POSITIONS: usize = 200;
 /// and the products; 4x and 8x that were slower).
 const PRODUCT_FLOATS: usize = 1 << 13;
 
-/// Whether this convolution's forward pass measured faster as F(2 x 2, 3 x 3) than as im2col
+/// Whether this convolution's forward pass runs faster as F(2 x 2, 3 x 3) than as im2col
 /// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
 /// stride and dilation 1, enough channels and positions.
 /// [`super::forward::conv_forward`] dispatches on it.
@@ -90,7 +90,7 @@ fn channels_and_shape_fit(g: &ConvGeometry) -> bool {
         && g.in_channels * g.out_channels >= MIN_CHANNEL_BALANCE * (g.in_channels + g.out_channels)
 }
 
-/// Whether this convolution's weight gradient measured faster as F(2 x 2, 3 x 3) than as
+/// Whether this convolution's weight gradient runs faster as F(2 x 2, 3 x 3) than as
 /// im2col: the shape and channels of [`use_for_forward`], at least [`MIN_GRAD_IN_CHANNELS`]
 /// input channels and [`MIN_GRAD_POSITIONS`] output positions.
 /// [`super::weight_grad::conv_weight_grad`] dispatches on it.
