@@ -22,7 +22,10 @@ use crate::{relative_l2, values};
 /// Moves every value by -`ulps`, 0 or +`ulps` ulp (relative; a pattern chosen by `k`).
 fn nudge<'a>(values: impl Iterator<Item = &'a mut f32>, k: usize, ulps: f32) {
     for (i, v) in values.enumerate() {
-        let step = ((i * 7 + k * 3) % 3) as f32 - 1.0;
+        // Up, down or unchanged, in a pseudo-random pattern of its own for each `k`.
+        let mixed = (i as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            ^ (k as u64 + 1).wrapping_mul(0xc2b2_ae3d_27d4_eb4f);
+        let step = ((mixed >> 40) % 3) as f32 - 1.0;
         *v *= 1.0 + step * ulps * f32::EPSILON;
     }
 }
@@ -39,6 +42,9 @@ fn nudged(batch: &Batch, k: usize, ulps: f32) -> Batch {
     nudged
 }
 
+/// How many nudge patterns sample burn-flex's spread at the GPU's rounding level.
+const ROUNDING_PATTERNS: usize = 4;
+
 /// burn-flex's spread at the GPU's own rounding level. A GPU computes every operation with
 /// other roundings, so its activations differ from burn-flex's by more than a one-ulp nudge
 /// of the inputs makes them differ, and the gradient of a network of rectifiers is not smooth
@@ -49,8 +55,8 @@ fn nudged(batch: &Batch, k: usize, ulps: f32) -> Batch {
 /// under which burn-flex's outputs move at least as far as the GPU's are from them
 /// (`gpu_deviation`, relative L2, required within the forward tolerance 1e-4, so that a GPU
 /// fault in the forward pass cannot widen the bound), and returns what `run(ulps, pattern)`
-/// gives (the outputs' relative L2 change and the gradients) for two nudge patterns of that
-/// size.
+/// gives (the outputs' relative L2 change and the gradients) for [`ROUNDING_PATTERNS`] nudge
+/// patterns of that size.
 fn at_gpu_rounding_level<T>(
     what: &str,
     gpu_deviation: f64,
@@ -69,8 +75,8 @@ fn at_gpu_rounding_level<T>(
                 "{what}: a {ulps}-ulp nudge of the inputs moves burn-flex's outputs by \
                  {deviation:.2e} (relative L2); the GPU's are {gpu_deviation:.2e} from them"
             );
-            let (_, second) = run(ulps, 1);
-            return vec![first, second];
+            let rest = (1..ROUNDING_PATTERNS).map(|k| run(ulps, k).1);
+            return std::iter::once(first).chain(rest).collect();
         }
         ulps *= 2.0;
     }
@@ -114,8 +120,9 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// backend, then Adam, as `train_step` does): the loss agrees within 1e-4 (relative); every
 /// gradient within 1e-3 (relative L2 per tensor) or, where burn-flex itself is less stable
 /// than that, within 5 times burn-flex's own spread, measured in the same test: the batch in
-/// reverse sample order (every sum over the batch taken in another order), two one-ulp
-/// perturbations of the images, and two nudges of the images that move burn-flex's prediction as far as the GPU's rounding
+/// reverse sample order (every sum over the batch taken in another order), the step on rayon
+/// pools of 1 and 3 threads (the kernels' tiles and partial sums cut otherwise), two one-ulp
+/// perturbations of the images, and four nudges of the images that move burn-flex's prediction as far as the GPU's rounding
 /// moves it ([`at_gpu_rounding_level`]); the batch-norm running statistics after the pass
 /// within 1e-4 or 5 times that spread; and the trained parameters after Adam within 1e-6 of
 /// the CPU's Adam of the same gradients. burn-flex's spread is large for two kinds of tensors of
@@ -162,11 +169,12 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (cpu_loss - gpu_loss).abs() <= 1e-4 * cpu_loss,
         "{cpu_loss} vs {gpu_loss}"
     );
-    // burn-flex's own spread, from perturbations of the inputs alone: the batch summed in
-    // another order, under one-ulp nudges, and under nudges that move its prediction as far
-    // as the GPU's rounding moves it. (Our kernels against Burn's own operations is not part
-    // of it: a fault in our CPU gradients would widen the bound it is checked by. Those are
-    // compared with Burn's on their own, in ednet-backend's and ednet-model's tests.)
+    // burn-flex's own spread, from burn-flex against itself: the batch summed in another
+    // order, the step on pools of 1 and 3 threads (other tiles and partial sums), under
+    // one-ulp nudges, and under nudges that move its prediction as far as the GPU's rounding
+    // moves it. (Our kernels against Burn's own operations is not part of it: a fault in our
+    // CPU gradients would widen the bound it is checked by. Those are compared with Burn's
+    // on their own, in ednet-backend's and ednet-model's tests.)
     let mut perturbed: Vec<(GradientsParams, Statistics)> = [
         reversed(&batch),
         nudged(&batch, 0, 1.0),
@@ -178,6 +186,16 @@ fn a_training_step_on_the_gpu_equals_the_cpu_step() {
         (pass.grads, statistics)
     })
     .collect();
+    for threads in [1, 3] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("a thread pool");
+        perturbed.push(pool.install(|| {
+            let (pass, statistics) = spread_pass(&batch);
+            (pass.grads, statistics)
+        }));
+    }
     let gpu_deviation = relative_l2(&gpu_prediction, &cpu_prediction);
     perturbed.extend(at_gpu_rounding_level(
         "prediction",
