@@ -2,9 +2,10 @@
 //!
 //! The kernels hand raw pointers into one output buffer to many tasks (the matrix products
 //! they call take raw pointers and strides). [`DisjointOut`] borrows the buffer for as long
-//! as the tasks run, checks every part a task takes against the buffer's bounds, and in the
-//! kernels' own tests records which thread took each value: two threads taking the same value
-//! within one parallel region fail the test, naming the value.
+//! as the tasks run; in debug builds it checks every part a task takes against the buffer's
+//! bounds, and in the kernels' own tests it records which thread took each value: two threads
+//! taking the same value within one parallel region fail the test, naming the value. Release
+//! builds check nothing (a part is taken in the kernels' innermost loops).
 
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
@@ -13,6 +14,7 @@ use std::mem::MaybeUninit;
 /// pointers ([`DisjointOut::rows`]).
 pub(in crate::kernels) struct DisjointOut<'a> {
     start: *mut f32,
+    /// The number of values (read by the debug builds' checks).
     len: usize,
     #[cfg(test)]
     takers: takers::Takers,
@@ -48,12 +50,14 @@ impl<'a> DisjointOut<'a> {
     }
 
     /// A pointer to value `offset`, from which the caller uses `rows` rows of `columns` values,
-    /// `stride` apart (a matrix product's output block). Panics when that part reaches past
-    /// the buffer.
+    /// `stride` apart (a matrix product's output block). Debug builds panic when that part
+    /// reaches past the buffer.
     ///
     /// # Safety
-    /// While the pointer is in use, no other thread may read or write any value of that part;
-    /// the caller writes only values of it, and reads only values it initialised.
+    /// The part must lie in the buffer. While the pointer is in use, no other thread may read
+    /// or write any value of that part; the caller writes only values of it, and reads only
+    /// initialised ones.
+    #[inline]
     pub(in crate::kernels) unsafe fn rows(
         &self,
         offset: usize,
@@ -61,7 +65,7 @@ impl<'a> DisjointOut<'a> {
         columns: usize,
         stride: usize,
     ) -> *mut f32 {
-        if rows > 0 && columns > 0 {
+        if cfg!(debug_assertions) && rows > 0 && columns > 0 {
             let end = offset + (rows - 1) * stride + columns;
             assert!(
                 end <= self.len && (rows == 1 || columns <= stride),
@@ -72,9 +76,9 @@ impl<'a> DisjointOut<'a> {
             #[cfg(test)]
             self.takers.take(offset, rows, columns, stride);
         }
-        // SAFETY: `offset` is at most the buffer's length (checked above for a part that is
-        // not empty; an empty part's pointer is not written through).
-        unsafe { self.start.add(offset.min(self.len)) }
+        // SAFETY: the caller's part lies in the buffer (checked above in debug builds), so
+        // `offset` is at most its length.
+        unsafe { self.start.add(offset) }
     }
 
     /// A pointer to `len` contiguous values from `offset` ([`DisjointOut::rows`] with one
@@ -82,6 +86,7 @@ impl<'a> DisjointOut<'a> {
     ///
     /// # Safety
     /// As [`DisjointOut::rows`].
+    #[inline]
     pub(in crate::kernels) unsafe fn span(&self, offset: usize, len: usize) -> *mut f32 {
         // SAFETY: the caller's contract.
         unsafe { self.rows(offset, 1, len, len) }
@@ -95,6 +100,7 @@ impl<'a> DisjointOut<'a> {
     // A mutable slice from a shared reference is this type's purpose: the caller's contract
     // makes it exclusive.
     #[allow(clippy::mut_from_ref)]
+    #[inline]
     pub(in crate::kernels) unsafe fn slice(&self, offset: usize, len: usize) -> &mut [f32] {
         // SAFETY: in bounds (checked by `span`); exclusive by the caller's contract.
         unsafe { std::slice::from_raw_parts_mut(self.span(offset, len), len) }
@@ -102,6 +108,7 @@ impl<'a> DisjointOut<'a> {
 
     /// Marks the end of one parallel region and the start of the next: values taken in the
     /// next may be taken again by other threads (test builds forget who took what).
+    #[inline]
     pub(in crate::kernels) fn next_region(&self) {
         #[cfg(test)]
         self.takers.clear();
