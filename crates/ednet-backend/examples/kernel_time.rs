@@ -5,8 +5,11 @@
 //! cargo run --release -p ednet-backend --example kernel_time -- KERNEL CI CO H W CALLS
 //! ```
 //!
-//! `KERNEL` is `winograd-forward`, `winograd-weight-grad`, `im2col-forward` or
-//! `im2col-weight-grad` (the latter two are also what small maps run as, split by channel);
+//! `KERNEL` is `winograd-forward` (the tiles the dispatch picks), `winograd4-forward`
+//! (F(4 x 4, 3 x 3)), `winograd2-forward` (F(2 x 2, 3 x 3)), the same three of the weight
+//! gradient (`winograd-weight-grad`, `winograd4-weight-grad`, `winograd2-weight-grad`),
+//! `im2col-forward` or `im2col-weight-grad` (the latter two are also what small maps run as,
+//! split by channel);
 //! prints the mean milliseconds per call after one warm-up call.
 
 use std::time::Instant;
@@ -15,7 +18,9 @@ use ednet_backend::kernels::conv::ConvGeometry;
 use ednet_backend::kernels::conv::{forward as conv_forward, weight_grad, winograd};
 
 const USAGE: &str = "usage: kernel_time KERNEL CI CO H W CALLS (KERNEL: winograd-forward, \
-                     winograd-weight-grad, im2col-forward or im2col-weight-grad)";
+                     winograd4-forward, winograd2-forward, winograd-weight-grad, \
+                     winograd4-weight-grad, winograd2-weight-grad, im2col-forward or \
+                     im2col-weight-grad)";
 
 /// The kernel's name and the five numbers, or what is wrong with the command line.
 fn arguments() -> Result<(String, [usize; 5]), String> {
@@ -55,7 +60,19 @@ fn main() {
     let weights: Vec<f32> = (0..g.weight_len()).map(|i| (i % 7) as f32 * 0.1).collect();
     let run: Box<dyn Fn() -> Vec<f32>> = match kernel.as_str() {
         "winograd-forward" => Box::new(|| winograd::conv3x3(&g, &x, &weights)),
+        "winograd4-forward" => {
+            Box::new(|| winograd::conv3x3_with(&g, &x, &weights, winograd::TileSize::Four))
+        }
+        "winograd2-forward" => {
+            Box::new(|| winograd::conv3x3_with(&g, &x, &weights, winograd::TileSize::Two))
+        }
         "winograd-weight-grad" => Box::new(|| winograd::conv3x3_weight_grad(&g, &x, &dy)),
+        "winograd4-weight-grad" => {
+            Box::new(|| winograd::weight_grad_with(&g, &x, &dy, winograd::TileSize::Four))
+        }
+        "winograd2-weight-grad" => {
+            Box::new(|| winograd::weight_grad_with(&g, &x, &dy, winograd::TileSize::Two))
+        }
         "im2col-forward" => Box::new(|| conv_forward::im2col_forward(&g, &x, &weights)),
         "im2col-weight-grad" => Box::new(|| weight_grad::im2col_weight_grad(&g, &x, &dy)),
         other => {

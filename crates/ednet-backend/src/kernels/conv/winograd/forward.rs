@@ -1,11 +1,13 @@
-//! The forward pass: transformed patches times transformed kernels, transformed back.
+//! The forward pass: transformed patches times transformed kernels, transformed back, for
+//! either tile size ([`Algorithm`]: F(2 x 2, 3 x 3) here, F(4 x 4, 3 x 3) in [`super::f4`]).
 
 use rayon::prelude::*;
 
+use super::algorithm::{Algorithm, F2, TileSize};
 use super::chunks::{CHUNK, copy_short, multiversioned, output_chunk, store};
+use super::f4::F4;
 use super::{
-    Block, DisjointOut, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, kernel_rows,
-    tiles_per_block, transform_patches,
+    Block, DisjointOut, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, tiles_per_block,
 };
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::geometry::ConvGeometry;
@@ -13,30 +15,45 @@ use crate::kernels::conv::geometry::ConvGeometry;
 /// The output `[batch, out_channels, oh, ow]` of convolving `x` (`[batch, in_channels, ih,
 /// iw]`) with the 3 x 3 kernels `w` (`[out_channels, in_channels, 3, 3]`) at stride 1 and the
 /// geometry's padding, no bias; all contiguous. Any channel count and size: [`super::use_for_forward`]
-/// says when this is faster than im2col.
+/// says when this is faster than im2col. Runs the tiles of [`super::forward_tiles`]
+/// (F(2 x 2, 3 x 3) where it names none).
 pub fn conv3x3(g: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    conv3x3_blocked(g, x, w, tiles_per_block(g))
+    conv3x3_with(g, x, w, super::forward_tiles(g).unwrap_or(TileSize::Two))
 }
 
-/// [`conv3x3`] with blocks of at most `per_block` tiles.
-fn conv3x3_blocked(g: &ConvGeometry, x: &[f32], w: &[f32], per_block: usize) -> Vec<f32> {
+/// [`conv3x3`] with the given tiles.
+pub fn conv3x3_with(g: &ConvGeometry, x: &[f32], w: &[f32], tiles: TileSize) -> Vec<f32> {
+    match tiles {
+        TileSize::Two => conv3x3_blocked::<F2>(g, x, w, tiles_per_block(g, F2::SIDE, F2::TAPS)),
+        TileSize::Four => conv3x3_blocked::<F4>(g, x, w, tiles_per_block(g, F4::SIDE, F4::TAPS)),
+    }
+}
+
+/// [`conv3x3`] with algorithm `A` and blocks of at most `per_block` tiles.
+fn conv3x3_blocked<A: Algorithm>(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    per_block: usize,
+) -> Vec<f32> {
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(w.len(), g.weight_len(), "weight size");
     assert_eq!(g.kernel, [1, 3, 3], "3 x 3 kernels");
     assert_eq!(g.stride, [1, 1, 1], "stride 1");
     assert_eq!(g.dilation, [1, 1, 1], "dilation 1");
-    let tiling = Tiling::of(g);
-    let u = transform_kernels(g, w);
+    let tiling = Tiling::of(g, A::SIDE);
+    let u = A::transform_kernels(g, w);
     let blocks = blocks(g, tiling, per_block);
     let workers = rayon::current_num_threads().max(1);
     let len = g.batch * g.out_channels * g.output_len();
     let write = |y: &mut [std::mem::MaybeUninit<f32>]| {
-        let conv = Forward {
+        let conv = Forward::<A> {
             g,
             tiling,
             x,
             u: &u,
             out: DisjointOut::uninit(y),
+            algorithm: std::marker::PhantomData,
         };
         if blocks.len() >= 2 * workers {
             // Many blocks: each runs whole on one worker, taken as workers come free (fixed
@@ -69,56 +86,35 @@ struct Workspace {
     products: Vec<std::mem::MaybeUninit<f32>>,
 }
 
-/// The transformed kernels `U[ξ] = (G g Gᵀ)[ξ]` as 16 row-major `Co x Ci` matrices:
-/// `u[(ξ * Co + co) * Ci + ci]`.
-fn transform_kernels(g: &ConvGeometry, w: &[f32]) -> Vec<f32> {
-    let (ci_len, co_len) = (g.in_channels, g.out_channels);
-    let write = |u: &mut [std::mem::MaybeUninit<f32>]| {
-        // One task per output channel: its row of every U[ξ].
-        let out = DisjointOut::uninit(u);
-        (0..co_len).into_par_iter().for_each(|co| {
-            // SAFETY: `u` holds 16 * Co * Ci values, and only task `co` writes row `co`.
-            unsafe {
-                kernel_rows(
-                    &w[co * ci_len * 9..][..ci_len * 9],
-                    ci_len,
-                    co,
-                    co_len,
-                    &out,
-                )
-            };
-        });
-    };
-    // SAFETY: the tasks write row `co` of every U[ξ], for every `co`: all of `u`.
-    unsafe { written_by(TAPS * ci_len * co_len, write) }
-}
-
 /// One convolution's operands and output.
-struct Forward<'a> {
+struct Forward<'a, A> {
     g: &'a ConvGeometry,
     tiling: Tiling,
     x: &'a [f32],
     u: &'a [f32],
     out: DisjointOut<'a>,
+    algorithm: std::marker::PhantomData<fn() -> A>,
 }
 
-impl Forward<'_> {
+impl<A: Algorithm> Forward<'_, A> {
     /// Transforms, multiplies and transforms back one block; `parallel`: its transforms and
     /// products run on all workers, otherwise on this thread.
     fn block(&self, block: Block, ws: &mut Workspace, parallel: bool) {
         let g = self.g;
         let (ci_len, co_len) = (g.in_channels, g.out_channels);
         let nb = block.len;
-        grow(&mut ws.patches, TAPS * nb * ci_len);
-        grow(&mut ws.products, TAPS * nb * co_len);
-        let patches = DisjointOut::uninit(&mut ws.patches[..TAPS * nb * ci_len]);
-        let products = DisjointOut::uninit(&mut ws.products[..TAPS * nb * co_len]);
+        let taps = A::TAPS;
+        grow(&mut ws.patches, taps * nb * ci_len);
+        grow(&mut ws.products, taps * nb * co_len);
+        let patches = DisjointOut::uninit(&mut ws.patches[..taps * nb * ci_len]);
+        let products = DisjointOut::uninit(&mut ws.products[..taps * nb * co_len]);
         // SAFETY: each call covers its own tiles of the block's patches.
         let transform_in = |j0, j1| unsafe {
-            transform_patches(g, self.tiling, self.x, block, (j0, j1), &patches)
+            A::transform_patches(g, self.tiling, self.x, block, (j0, j1), &patches)
         };
         // SAFETY: each call covers its own tiles, hence its own output positions.
-        let transform_out = |j0, j1| unsafe { outputs(self, block, (j0, j1), &products) };
+        let transform_out =
+            |j0, j1| unsafe { A::outputs(g, self.tiling, block, (j0, j1), &products, &self.out) };
         // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, all row-major.
         let multiply = |xi: usize, parallelism: gemm::Parallelism| {
             // SAFETY: ξ's product reads U[ξ] and V[ξ] and writes only M[ξ], all in bounds.
@@ -149,14 +145,14 @@ impl Forward<'_> {
         if parallel {
             for_tile_ranges(nb, transform_in);
             patches.next_region();
-            (0..TAPS)
+            (0..taps)
                 .into_par_iter()
                 .for_each(|xi| multiply(xi, gemm::Parallelism::None));
             products.next_region();
             for_tile_ranges(nb, transform_out);
         } else {
             transform_in(0, nb);
-            for xi in 0..TAPS {
+            for xi in 0..taps {
                 multiply(xi, gemm::Parallelism::None);
             }
             transform_out(0, nb);
@@ -165,25 +161,27 @@ impl Forward<'_> {
 }
 
 multiversioned! {
-    /// Transforms the products of the block's tiles `j0..j1` into their output positions
+    /// Transforms the products of the block's tiles `j0..j1` into their output positions (F(2 x 2, 3 x 3))
     /// (an overhanging tile's positions past the output are dropped).
     ///
     /// # Safety
-    /// `products` must hold the block's products, and no other thread may write these tiles.
-    unsafe fn outputs(
-        conv: &Forward<'_>,
+    /// `products` must hold the block's products, `out` the whole output, and no other
+    /// thread may write these tiles.
+    pub(super) unsafe fn outputs(
+        g: &ConvGeometry,
+        tiling: Tiling,
         block: Block,
         range: (usize, usize),
         products: &DisjointOut,
+        out: &DisjointOut,
     ) / outputs_plain {
-        let g = conv.g;
         let co_len = g.out_channels;
         let nb = block.len;
         let [_, oh, ow] = g.output;
         let plane = oh * ow;
         let item = block.n * co_len * plane;
         let mut short = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(conv.tiling, block, range) {
+        for chunk in chunks(tiling, block, range) {
             let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
             let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
             for co in 0..co_len {
@@ -204,7 +202,7 @@ multiversioned! {
                 for (r, values) in y.iter().enumerate().take(rows) {
                     // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
                     // the output.
-                    unsafe { store(values, conv.out.span(at + r * ow, cols), cols) };
+                    unsafe { store(values, out.span(at + r * ow, cols), cols) };
                 }
             }
         }
@@ -213,7 +211,9 @@ multiversioned! {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_as_accurate, assert_close, cases};
+    use super::super::test_support::{
+        assert_as_accurate, assert_close, assert_error_within, cases,
+    };
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -248,15 +248,23 @@ mod tests {
         y
     }
 
+    /// Most relative L2 error of F(4 x 4, 3 x 3) against the definition, as a multiple of
+    /// im2col's.
+    const LARGE_TILE_ERROR_FACTOR: f64 = 12.0;
+
     fn check(g: ConvGeometry, per_block: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 5);
         let w = values(g.weight_len(), 6);
         let slow = naive(&g, &x, &w);
         let im2col = crate::kernels::conv::forward::im2col_forward(&g, &x, &w);
         crate::kernels::test_support::at_thread_counts(|_| {
-            let fast = conv3x3_blocked(&g, &x, &w, per_block);
-            assert_close("forward", &g, &fast, &slow);
-            assert_as_accurate(&g, &fast, &im2col, &slow);
+            let two = conv3x3_blocked::<F2>(&g, &x, &w, per_block);
+            assert_close("F(2 x 2) forward", &g, &two, &slow);
+            assert_as_accurate(&g, &two, &im2col, &slow);
+            let four = conv3x3_blocked::<F4>(&g, &x, &w, per_block);
+            assert_close("F(4 x 4) forward", &g, &four, &slow);
+            // F(4 x 4, 3 x 3)'s larger transform entries: 2-8x im2col's error measured.
+            assert_error_within(&g, LARGE_TILE_ERROR_FACTOR, &four, &im2col, &slow);
         });
     }
 
@@ -273,7 +281,14 @@ mod tests {
         let g = geometry_2d(1, 16, 24, (70, 130), 3, 1, 1, 1);
         let x = values(g.batch * g.in_channels * g.input_len(), 9);
         let w = values(g.weight_len(), 10);
-        assert!(Tiling::of(&g).per_item > 2 * tiles_per_block(&g));
-        assert_close("forward", &g, &conv3x3(&g, &x, &w), &naive(&g, &x, &w));
+        let slow = naive(&g, &x, &w);
+        for tiles in [TileSize::Two, TileSize::Four] {
+            let (side, taps) = match tiles {
+                TileSize::Two => (F2::SIDE, F2::TAPS),
+                TileSize::Four => (F4::SIDE, F4::TAPS),
+            };
+            assert!(Tiling::of(&g, side).per_item > 2 * tiles_per_block(&g, side, taps));
+            assert_close("forward", &g, &conv3x3_with(&g, &x, &w, tiles), &slow);
+        }
     }
 }

@@ -24,12 +24,15 @@
 //! The output's 2 x 2 tiles (the last row and column of tiles overhang an odd output) are cut
 //! into blocks of consecutive tiles whose transformed patches fit in a core's cache.
 
+mod algorithm;
 mod chunks;
+mod f4;
 mod forward;
 mod weight_grad;
 
-pub use forward::conv3x3;
-pub use weight_grad::conv3x3_weight_grad;
+pub use algorithm::TileSize;
+pub use forward::{conv3x3, conv3x3_with};
+pub use weight_grad::{conv3x3_weight_grad, weight_grad_with};
 
 use std::mem::MaybeUninit;
 
@@ -69,54 +72,123 @@ const MIN_GRAD_POSITIONS: usize = 200;
 /// and the products; 4x and 8x that were slower).
 const PRODUCT_FLOATS: usize = 1 << 13;
 
-/// Whether this convolution's forward pass runs faster as F(2 x 2, 3 x 3) than as im2col
-/// (`cargo bench --workspace --bench conv3x3` on EDNet-F's layers): 2-D, a 3 x 3 kernel,
-/// stride and dilation 1, enough channels and positions.
-/// [`super::forward::conv_forward`] dispatches on it.
+/// Fewest input and output channels for F(4 x 4, 3 x 3)'s forward pass.
+const MIN_LARGE_TILE_CHANNELS: usize = 16;
+
+/// Least `Ci·Co / (Ci + Co)` for F(4 x 4, 3 x 3)'s forward pass: it saves more multiplications
+/// per transform than F(2 x 2, 3 x 3), so thinner layers gain (19 -> 32 and 32 -> 32 did,
+/// 16 -> 16 did not; `examples/kernel_time`).
+const MIN_LARGE_TILE_BALANCE: usize = 10;
+
+/// Fewest output positions per batch item for F(4 x 4, 3 x 3)'s forward pass: on smaller maps
+/// its transformed kernels (36 values per kernel, against 16) cost more than it saves over
+/// F(2 x 2, 3 x 3).
+const MIN_LARGE_TILE_POSITIONS: usize = 960;
+
+/// Whether this convolution's forward pass runs faster as Winograd than as im2col: the tile
+/// size of [`forward_tiles`]. [`super::forward::conv_forward`] dispatches on it.
 pub fn use_for_forward(g: &ConvGeometry) -> bool {
-    channels_and_shape_fit(g) && g.output_len() >= MIN_POSITIONS
+    forward_tiles(g).is_some()
 }
 
-/// The shape and channel conditions of [`use_for_forward`], without its positions.
-fn channels_and_shape_fit(g: &ConvGeometry) -> bool {
+/// The Winograd tiles this convolution's forward pass runs fastest with, or `None` where
+/// im2col is faster (`examples/kernel_time` and `cargo bench --workspace --bench conv3x3` on
+/// EDNet-F's layers): 2-D, a 3 x 3 kernel, stride and dilation 1; F(4 x 4, 3 x 3) from
+/// [`MIN_LARGE_TILE_POSITIONS`] positions, F(2 x 2, 3 x 3) on smaller maps of enough
+/// channels.
+pub fn forward_tiles(g: &ConvGeometry) -> Option<TileSize> {
+    if !shape_fits(g) {
+        return None;
+    }
+    let (ci, co) = (g.in_channels, g.out_channels);
+    let large = ci.min(co) >= MIN_LARGE_TILE_CHANNELS
+        && ci * co >= MIN_LARGE_TILE_BALANCE * (ci + co)
+        && g.output_len() >= MIN_LARGE_TILE_POSITIONS;
+    if large {
+        Some(TileSize::Four)
+    } else if channels_fit(g) && g.output_len() >= MIN_POSITIONS {
+        Some(TileSize::Two)
+    } else {
+        None
+    }
+}
+
+/// The shape conditions of every Winograd kernel: 2-D, a 3 x 3 kernel, stride and dilation 1.
+fn shape_fits(g: &ConvGeometry) -> bool {
     g.input[0] == 1
         && g.output[0] == 1
         && g.kernel == [1, 3, 3]
         && g.stride == [1, 1, 1]
         && g.dilation == [1, 1, 1]
         && g.padding[0] == 0
-        && g.in_channels >= MIN_CHANNELS
+}
+
+/// The channel conditions of F(2 x 2, 3 x 3).
+fn channels_fit(g: &ConvGeometry) -> bool {
+    g.in_channels >= MIN_CHANNELS
         && g.out_channels >= MIN_CHANNELS
         && g.in_channels * g.out_channels >= MIN_CHANNEL_BALANCE * (g.in_channels + g.out_channels)
 }
 
-/// Whether this convolution's weight gradient runs faster as F(2 x 2, 3 x 3) than as
-/// im2col: the shape and channels of [`use_for_forward`], at least [`MIN_GRAD_IN_CHANNELS`]
-/// input channels and [`MIN_GRAD_POSITIONS`] output positions.
-/// [`super::weight_grad::conv_weight_grad`] dispatches on it.
+/// Whether this convolution's weight gradient runs faster as Winograd than as im2col: the
+/// tile size of [`weight_grad_tiles`]. [`super::weight_grad::conv_weight_grad`] dispatches on
+/// it.
 pub fn use_for_weight_grad(g: &ConvGeometry) -> bool {
-    channels_and_shape_fit(g)
-        && g.in_channels >= MIN_GRAD_IN_CHANNELS
-        && g.output_len() >= MIN_GRAD_POSITIONS
+    weight_grad_tiles(g).is_some()
 }
 
-/// Output tiles per block of the forward pass: as many as fit [`PRODUCT_FLOATS`], within
-/// bounds that keep the matrix products wide enough.
-fn tiles_per_block(g: &ConvGeometry) -> usize {
-    whole_item_block(g).unwrap_or((PRODUCT_FLOATS / g.in_channels).clamp(64, 1024))
+/// Fewest output channels for F(4 x 4, 3 x 3)'s weight gradient (96 -> 32 and 32 -> 64 ran
+/// as fast as im2col; `examples/kernel_time`).
+const MIN_LARGE_TILE_GRAD_OUT_CHANNELS: usize = 64;
+
+/// Fewest output positions per batch item for F(4 x 4, 3 x 3)'s weight gradient: 512 -> 512
+/// at 20 x 40 ran faster as F(2 x 2, 3 x 3).
+const MIN_LARGE_TILE_GRAD_POSITIONS: usize = 3200;
+
+/// The Winograd tiles this convolution's weight gradient runs fastest with, or `None` where
+/// im2col is faster: F(4 x 4, 3 x 3) on the layers of its forward pass with at least
+/// [`MIN_GRAD_IN_CHANNELS`] input channels, [`MIN_LARGE_TILE_GRAD_OUT_CHANNELS`] output
+/// channels and [`MIN_LARGE_TILE_GRAD_POSITIONS`] positions; F(2 x 2, 3 x 3) with the
+/// channels of its forward pass, at least [`MIN_GRAD_IN_CHANNELS`] input channels and
+/// [`MIN_GRAD_POSITIONS`] output positions.
+pub fn weight_grad_tiles(g: &ConvGeometry) -> Option<TileSize> {
+    let large = forward_tiles(g) == Some(TileSize::Four)
+        && g.in_channels >= MIN_GRAD_IN_CHANNELS
+        && g.out_channels >= MIN_LARGE_TILE_GRAD_OUT_CHANNELS
+        && g.output_len() >= MIN_LARGE_TILE_GRAD_POSITIONS;
+    if large {
+        Some(TileSize::Four)
+    } else if shape_fits(g)
+        && channels_fit(g)
+        && g.in_channels >= MIN_GRAD_IN_CHANNELS
+        && g.output_len() >= MIN_GRAD_POSITIONS
+    {
+        Some(TileSize::Two)
+    } else {
+        None
+    }
+}
+
+/// Output tiles per block of the forward pass with tiles of `side x side` outputs and `taps`
+/// products: as many as keep the block's transformed inputs within those of
+/// [`PRODUCT_FLOATS`] per product of F(2 x 2, 3 x 3), within bounds that keep the matrix
+/// products wide enough.
+fn tiles_per_block(g: &ConvGeometry, side: usize, taps: usize) -> usize {
+    let floats = PRODUCT_FLOATS * TAPS / taps;
+    whole_item_block(g, side).unwrap_or((floats / g.in_channels).clamp(64, 1024))
 }
 
 /// The tiles of one batch item, where it has at most [`SMALL_PLANE_TILES`]: then one block
 /// holds them all, in the forward pass and the weight gradient alike.
-fn whole_item_block(g: &ConvGeometry) -> Option<usize> {
-    Some(Tiling::of(g).per_item).filter(|&tiles| tiles <= SMALL_PLANE_TILES)
+fn whole_item_block(g: &ConvGeometry, side: usize) -> Option<usize> {
+    Some(Tiling::of(g, side).per_item).filter(|&tiles| tiles <= SMALL_PLANE_TILES)
 }
 
 /// Most tiles per batch item for which one block holds them all: the transformed kernels
 /// (up to 32 MB) are then read once per item rather than once per block.
 const SMALL_PLANE_TILES: usize = 256;
 
-/// The tiling of one convolution's output into 2 x 2 tiles.
+/// The tiling of one convolution's output into square tiles.
 #[derive(Debug, Clone, Copy)]
 struct Tiling {
     /// Tiles per row of the output.
@@ -126,11 +198,12 @@ struct Tiling {
 }
 
 impl Tiling {
-    fn of(g: &ConvGeometry) -> Self {
-        let across = g.output[2].div_ceil(2);
+    /// Tiles of `side x side` outputs.
+    fn of(g: &ConvGeometry, side: usize) -> Self {
+        let across = g.output[2].div_ceil(side);
         Tiling {
             across,
-            per_item: g.output[1].div_ceil(2) * across,
+            per_item: g.output[1].div_ceil(side) * across,
         }
     }
 }
@@ -432,17 +505,29 @@ mod test_support {
         (num / den).sqrt()
     }
 
-    /// Asserts that `fast` (Winograd) is about as accurate against the f64 reference `slow`
-    /// as `im2col` (the im2col + GEMM result): relative L2 errors within 3x (plus 1e-7).
+    /// Asserts that `fast` (F(2 x 2, 3 x 3)) is about as accurate against the f64 reference
+    /// `slow` as `im2col` (the im2col + GEMM result): relative L2 errors within 3x (plus 1e-7).
     pub(in crate::kernels) fn assert_as_accurate(
         g: &ConvGeometry,
         fast: &[f32],
         im2col: &[f32],
         slow: &[f64],
     ) {
+        assert_error_within(g, 3.0, fast, im2col, slow);
+    }
+
+    /// Asserts that `fast`'s relative L2 error against the f64 reference `slow` is at most
+    /// `factor` times `im2col`'s (plus 1e-7).
+    pub(in crate::kernels) fn assert_error_within(
+        g: &ConvGeometry,
+        factor: f64,
+        fast: &[f32],
+        im2col: &[f32],
+        slow: &[f64],
+    ) {
         let (e_fast, e_im2col) = (relative_l2(fast, slow), relative_l2(im2col, slow));
         assert!(
-            e_fast <= 3.0 * e_im2col + 1e-7,
+            e_fast <= factor * e_im2col + 1e-7,
             "{g:?}: Winograd error {e_fast:e}, im2col {e_im2col:e}"
         );
     }
@@ -606,7 +691,7 @@ mod tests {
         use crate::kernels::test_support::values;
         // Padding on every side, a tile row longer than a chunk, a block ending mid-row.
         let g = geometry_2d(1, 3, 2, (7, 2 * CHUNK + 9), 3, 1, 1, 1);
-        let tiling = Tiling::of(&g);
+        let tiling = Tiling::of(&g, 2);
         let x = values(g.in_channels * g.input_len(), 22);
         let block = Block {
             n: 0,
@@ -725,17 +810,14 @@ mod tests {
         assert!(forward((128, 128), (32, 32), 3, 1, 1, 1));
         assert!(forward((256, 128), (34, 34), 3, 1, 0, 1));
         assert!(forward((256, 32), (32, 32), 3, 1, 1, 1));
-        assert!(!forward((96, 32), (32, 32), 3, 1, 1, 1));
         assert!(grad((256, 32), (32, 32), 3, 1, 1, 1));
         assert!(grad((128, 128), (32, 32), 3, 1, 1, 1));
-        // 32 x 32 channels: balance 16 < 25; 64 input channels: too few for the gradient,
-        // 80 enough.
-        assert!(!forward((32, 32), (32, 32), 3, 1, 1, 1));
+        // 64 input channels: too few for the gradient, 80 enough.
         assert!(forward((80, 256), (32, 32), 3, 1, 1, 1));
         assert!(grad((80, 256), (32, 32), 3, 1, 1, 1));
         assert!(forward((64, 192), (32, 32), 3, 1, 1, 1));
         assert!(!grad((64, 192), (32, 32), 3, 1, 1, 1));
-        assert!(!forward((16, 512), (32, 32), 3, 1, 1, 1));
+        assert!(!forward((15, 512), (32, 32), 3, 1, 1, 1));
         assert!(!forward((128, 128), (32, 32), 3, 2, 1, 1));
         assert!(!forward((128, 128), (32, 32), 3, 1, 2, 2));
         assert!(!forward((128, 128), (32, 32), 5, 1, 2, 1));
@@ -753,5 +835,31 @@ mod tests {
         assert!(!grad((128, 128), (14, 14), 3, 1, 1, 1));
         assert!(!use_for_forward(&geometry_3d()));
         assert!(!use_for_weight_grad(&geometry_3d()));
+    }
+
+    #[test]
+    fn large_tiles_on_large_maps_of_enough_channels() {
+        let tiles = |(ci, co), size| forward_tiles(&geometry_2d(1, ci, co, size, 3, 1, 1, 1));
+        // From 960 positions: F(4 x 4, 3 x 3), down to balance 10 and 16 channels.
+        assert_eq!(tiles((512, 512), (24, 40)), Some(TileSize::Four));
+        assert_eq!(tiles((32, 32), (32, 32)), Some(TileSize::Four));
+        assert_eq!(tiles((96, 32), (32, 32)), Some(TileSize::Four));
+        assert_eq!(tiles((19, 32), (32, 30)), Some(TileSize::Four));
+        // 16 x 16 channels: balance 8; 15 input channels: too few.
+        assert_eq!(tiles((16, 16), (64, 64)), None);
+        assert_eq!(tiles((15, 512), (64, 64)), None);
+        // Smaller maps: F(2 x 2, 3 x 3) where its channel rule holds, from 512 positions.
+        assert_eq!(tiles((512, 512), (24, 39)), Some(TileSize::Two));
+        assert_eq!(tiles((512, 512), (16, 32)), Some(TileSize::Two));
+        assert_eq!(tiles((32, 32), (24, 39)), None);
+        assert_eq!(tiles((512, 512), (16, 30)), None);
+        // The weight gradient: F(4 x 4, 3 x 3) from 80 input and 64 output channels and 3200
+        // positions, F(2 x 2, 3 x 3) below.
+        let grad = |(ci, co), size| weight_grad_tiles(&geometry_2d(1, ci, co, size, 3, 1, 1, 1));
+        assert_eq!(grad((128, 128), (40, 80)), Some(TileSize::Four));
+        assert_eq!(grad((192, 64), (40, 80)), Some(TileSize::Four));
+        assert_eq!(grad((512, 512), (20, 40)), Some(TileSize::Two));
+        assert_eq!(grad((96, 32), (40, 80)), None);
+        assert_eq!(grad((64, 128), (40, 80)), None);
     }
 }

@@ -3,27 +3,52 @@
 
 use rayon::prelude::*;
 
+use super::algorithm::{Algorithm, F2, TileSize};
 use super::chunks::{CHUNK, WIDTH, copy_short, multiversioned, output_grad_chunk, store};
+use super::f4::F4;
 use super::{
     Block, DisjointOut, PRODUCT_FLOATS, TAPS, Tiling, blocks, chunks, for_tile_ranges,
-    kernel_grad_rows, transform_patches, whole_item_block,
+    whole_item_block,
 };
 use crate::kernels::conv::geometry::ConvGeometry;
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
 /// convolution of `x` (`[batch, in_channels, ih, iw]`) whose output gradient is `dy`
 /// (`[batch, out_channels, oh, ow]`), both contiguous. Any channel count and size:
-/// [`super::use_for_forward`] says when this is faster than im2col.
+/// [`super::use_for_weight_grad`] says when this is faster than im2col. Runs the tiles of
+/// [`super::weight_grad_tiles`] (F(2 x 2, 3 x 3) where it names none).
 pub fn conv3x3_weight_grad(g: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    let channels = g.in_channels.max(g.out_channels);
-    // The products' depth is the block's tiles: wider blocks than the forward's, so that
-    // each pass over the accumulator does more work.
-    let per_block = whole_item_block(g).unwrap_or((4 * PRODUCT_FLOATS / channels).clamp(64, 1024));
-    weight_grad_blocked(g, x, dy, per_block)
+    weight_grad_with(
+        g,
+        x,
+        dy,
+        super::weight_grad_tiles(g).unwrap_or(TileSize::Two),
+    )
 }
 
-/// [`conv3x3_weight_grad`] with blocks of at most `per_block` tiles.
-fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize) -> Vec<f32> {
+/// [`conv3x3_weight_grad`] with the given tiles.
+pub fn weight_grad_with(g: &ConvGeometry, x: &[f32], dy: &[f32], tiles: TileSize) -> Vec<f32> {
+    match tiles {
+        TileSize::Two => weight_grad_blocked::<F2>(g, x, dy, tiles_per_block::<F2>(g)),
+        TileSize::Four => weight_grad_blocked::<F4>(g, x, dy, tiles_per_block::<F4>(g)),
+    }
+}
+
+/// The weight gradient's blocks: the products' depth is the block's tiles, so blocks are
+/// wider than the forward's, and each pass over the accumulator does more work.
+fn tiles_per_block<A: Algorithm>(g: &ConvGeometry) -> usize {
+    let channels = g.in_channels.max(g.out_channels);
+    let floats = 4 * PRODUCT_FLOATS * TAPS / A::TAPS;
+    whole_item_block(g, A::SIDE).unwrap_or((floats / channels).clamp(64, 1024))
+}
+
+/// [`conv3x3_weight_grad`] with algorithm `A` and blocks of at most `per_block` tiles.
+fn weight_grad_blocked<A: Algorithm>(
+    g: &ConvGeometry,
+    x: &[f32],
+    dy: &[f32],
+    per_block: usize,
+) -> Vec<f32> {
     assert_eq!(x.len(), g.batch * g.in_channels * g.input_len(), "x size");
     assert_eq!(
         dy.len(),
@@ -33,8 +58,8 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     assert_eq!(g.kernel, [1, 3, 3], "3 x 3 kernels");
     assert_eq!(g.stride, [1, 1, 1], "stride 1");
     assert_eq!(g.dilation, [1, 1, 1], "dilation 1");
-    let (ci_len, co_len) = (g.in_channels, g.out_channels);
-    let tiling = Tiling::of(g);
+    let (ci_len, co_len, taps) = (g.in_channels, g.out_channels, A::TAPS);
+    let tiling = Tiling::of(g, A::SIDE);
     let blocks = blocks(g, tiling, per_block);
     if blocks.is_empty() {
         return vec![0.0; g.weight_len()];
@@ -43,8 +68,8 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     // Not initialised: each block's transforms write what its products read.
     let mut patches = Vec::new();
     let mut grads = Vec::new();
-    super::grow(&mut patches, TAPS * widest * ci_len);
-    super::grow(&mut grads, TAPS * widest * co_len);
+    super::grow(&mut patches, taps * widest * ci_len);
+    super::grow(&mut grads, taps * widest * co_len);
     let (patches_at, grads_at) = (
         DisjointOut::uninit(&mut patches),
         DisjointOut::uninit(&mut grads),
@@ -58,13 +83,13 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
             for_tile_ranges(nb, |j0, j1| {
                 // SAFETY: each call writes its own tiles of the block's patches and gradients.
                 unsafe {
-                    transform_patches(g, tiling, x, block, (j0, j1), &patches_at);
-                    transform_grads(g, tiling, dy, block, (j0, j1), &grads_at);
+                    A::transform_patches(g, tiling, x, block, (j0, j1), &patches_at);
+                    A::transform_grads(g, tiling, dy, block, (j0, j1), &grads_at);
                 }
             });
             patches_at.next_region();
             grads_at.next_region();
-            (0..TAPS).into_par_iter().for_each(|xi| {
+            (0..taps).into_par_iter().for_each(|xi| {
                 // SAFETY: ξ's product reads dM[ξ] (row-major Co x nb) and V[ξ] (row-major Ci x nb,
                 // read as its transpose) and writes only dU[ξ], in bounds; the first block
                 // overwrites dU, later ones add to it.
@@ -99,15 +124,8 @@ fn weight_grad_blocked(g: &ConvGeometry, x: &[f32], dy: &[f32], per_block: usize
     };
     // SAFETY: the first block's products write every dU[ξ] whole.
     let du =
-        &unsafe { crate::kernels::buffers::uninit::written_by(TAPS * ci_len * co_len, write_du) };
-    let mut dw = vec![0.0f32; g.weight_len()];
-    dw.par_chunks_mut(ci_len * 9)
-        .enumerate()
-        .for_each(|(co, row)| {
-            // SAFETY: no contract beyond the slices' bounds.
-            unsafe { kernel_grad_rows(du, ci_len, co, co_len, row) };
-        });
-    dw
+        unsafe { crate::kernels::buffers::uninit::written_by(taps * ci_len * co_len, write_du) };
+    A::kernel_grads(g, &du)
 }
 
 multiversioned! {
@@ -118,7 +136,7 @@ multiversioned! {
     /// # Safety
     /// `grads` must hold `16 * Co * block.len` values, and no other thread may write the
     /// gradients of tiles `j0..j1` meanwhile.
-    unsafe fn transform_grads(
+    pub(super) unsafe fn transform_grads(
         g: &ConvGeometry,
         tiling: Tiling,
         dy: &[f32],
@@ -174,7 +192,9 @@ multiversioned! {
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_support::{assert_as_accurate, assert_close, cases};
+    use super::super::test_support::{
+        assert_as_accurate, assert_close, assert_error_within, cases,
+    };
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
 
@@ -210,15 +230,23 @@ mod tests {
         dw
     }
 
+    /// Most relative L2 error of F(4 x 4, 3 x 3)'s weight gradient against the definition, as
+    /// a multiple of im2col's.
+    const LARGE_TILE_ERROR_FACTOR: f64 = 20.0;
+
     fn check(g: ConvGeometry, per_block: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 11);
         let dy = values(g.batch * g.out_channels * g.output_len(), 12);
         let slow = naive(&g, &x, &dy);
         let im2col = crate::kernels::conv::weight_grad::im2col_weight_grad(&g, &x, &dy);
         crate::kernels::test_support::at_thread_counts(|_| {
-            let fast = weight_grad_blocked(&g, &x, &dy, per_block);
-            assert_close("weight gradient", &g, &fast, &slow);
-            assert_as_accurate(&g, &fast, &im2col, &slow);
+            let two = weight_grad_blocked::<F2>(&g, &x, &dy, per_block);
+            assert_close("F(2 x 2) weight gradient", &g, &two, &slow);
+            assert_as_accurate(&g, &two, &im2col, &slow);
+            let four = weight_grad_blocked::<F4>(&g, &x, &dy, per_block);
+            assert_close("F(4 x 4) weight gradient", &g, &four, &slow);
+            // F(4 x 4, 3 x 3)'s larger transform entries: 2-13x im2col's error measured.
+            assert_error_within(&g, LARGE_TILE_ERROR_FACTOR, &four, &im2col, &slow);
         });
     }
 
@@ -234,7 +262,10 @@ mod tests {
         let g = geometry_2d(2, 16, 24, (30, 70), 3, 1, 1, 1);
         let x = values(g.batch * g.in_channels * g.input_len(), 13);
         let dy = values(g.batch * g.out_channels * g.output_len(), 14);
-        let fast = conv3x3_weight_grad(&g, &x, &dy);
-        assert_close("weight gradient", &g, &fast, &naive(&g, &x, &dy));
+        let slow = naive(&g, &x, &dy);
+        for tiles in [TileSize::Two, TileSize::Four] {
+            let fast = weight_grad_with(&g, &x, &dy, tiles);
+            assert_close("weight gradient", &g, &fast, &slow);
+        }
     }
 }
