@@ -19,8 +19,26 @@ use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
 /// unfold each depth slice once ([`crate::kernels::conv::depth_slices::applies`]) as
 /// [`crate::kernels::conv::depth_slices::forward`].
 pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
-    if crate::kernels::conv::winograd::use_for_forward(geometry) {
-        return crate::kernels::conv::winograd::conv3x3(geometry, x, w);
+    conv_forward_with(geometry, x, w, true)
+}
+
+/// [`conv_forward`], with Winograd's F(4 x 4, 3 x 3) only where `large_tiles`: training
+/// steps run F(2 x 2, 3 x 3) alone (its rounding, not F(4 x 4)'s, is what the GPU step
+/// test's bound was measured with), inference the faster large tiles.
+pub fn conv_forward_with(
+    geometry: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    large_tiles: bool,
+) -> Vec<f32> {
+    use crate::kernels::conv::winograd::{TileSize, conv3x3_with, forward_tiles};
+    match forward_tiles(geometry) {
+        Some(TileSize::Four) if large_tiles => return conv3x3_with(geometry, x, w, TileSize::Four),
+        Some(TileSize::Four) if crate::kernels::conv::winograd::small_tiles_fit(geometry) => {
+            return conv3x3_with(geometry, x, w, TileSize::Two);
+        }
+        Some(TileSize::Two) => return conv3x3_with(geometry, x, w, TileSize::Two),
+        _ => {}
     }
     if crate::kernels::conv::depth_slices::applies(geometry) {
         return crate::kernels::conv::depth_slices::forward(geometry, x, w);

@@ -22,12 +22,14 @@ use crate::kernels::buffers::uninit::written_by;
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
 /// (`[batch, out_channels, output...]`), both contiguous.
 /// 3 x 3 convolutions at stride 1 where Winograd's F(2 x 2, 3 x 3) runs faster
-/// ([`crate::kernels::conv::winograd::use_for_weight_grad`]) run as
-/// [`crate::kernels::conv::winograd::conv3x3_weight_grad`], 3-D ones that unfold each depth slice once
-/// ([`crate::kernels::conv::depth_slices::applies`]) as [`crate::kernels::conv::depth_slices::weight_grad`].
+/// ([`crate::kernels::conv::winograd::small_grad_tiles_fit`]) run as it (training steps keep
+/// F(2 x 2, 3 x 3); see [`crate::kernels::conv::forward::conv_forward_with`]), 3-D ones that
+/// unfold each depth slice once ([`crate::kernels::conv::depth_slices::applies`]) as
+/// [`crate::kernels::conv::depth_slices::weight_grad`].
 pub fn conv_weight_grad(geometry: &ConvGeometry, x: &[f32], dy: &[f32]) -> Vec<f32> {
-    if crate::kernels::conv::winograd::use_for_weight_grad(geometry) {
-        return crate::kernels::conv::winograd::conv3x3_weight_grad(geometry, x, dy);
+    use crate::kernels::conv::winograd::{TileSize, small_grad_tiles_fit, weight_grad_with};
+    if small_grad_tiles_fit(geometry) {
+        return weight_grad_with(geometry, x, dy, TileSize::Two);
     }
     if crate::kernels::conv::depth_slices::applies(geometry) {
         return crate::kernels::conv::depth_slices::weight_grad(geometry, x, dy);

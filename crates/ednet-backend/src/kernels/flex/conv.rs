@@ -30,7 +30,7 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use crate::kernels::conv::adjoint;
-use crate::kernels::conv::forward::conv_forward;
+use crate::kernels::conv::forward::conv_forward_with;
 use crate::kernels::conv::geometry::ConvGeometry;
 use crate::kernels::conv::weight_grad::conv_weight_grad;
 use crate::kernels::flex::operand::{Ad, AdTensor, Operand, operand};
@@ -121,14 +121,16 @@ fn geometry(x: &Shape, w: &Shape, h: &Hyper) -> Option<ConvGeometry> {
     })
 }
 
-/// `x` convolved with `w` (`[out, in, k...]`): the output of [`conv_forward`].
-fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper) -> FlexTensor {
+/// `x` convolved with `w` (`[out, in, k...]`): the output of [`conv_forward_with`], with
+/// F(4 x 4, 3 x 3) Winograd where `large_tiles` (operations no gradient is taken of).
+fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper, large_tiles: bool) -> FlexTensor {
     let g = geometry(&x.shape(), &w.shape(), h).expect("kernel larger than the padded input");
     let (xc, wc) = (x.to_contiguous(), w.to_contiguous());
-    let y = conv_forward(
+    let y = conv_forward_with(
         &g,
         xc.as_slice::<f32>().expect("contiguous f32"),
         wc.as_slice::<f32>().expect("contiguous f32"),
+        large_tiles,
     );
     let mut shape = vec![g.batch, g.out_channels];
     shape.extend_from_slice(if x.shape().num_dims() == 4 {
@@ -169,17 +171,17 @@ fn kernel_of(weight: &FlexTensor) -> [usize; 3] {
 }
 
 /// A convolution's forward.
-fn conv_nd_forward<const N: usize>(
+fn conv_nd_forward<const N: usize, const LARGE_TILES: bool>(
     x: FlexTensor,
     weight: FlexTensor,
     options: ConvOptions<N>,
 ) -> FlexTensor {
-    convolve(&x, &weight, &Hyper::of_conv(&options))
+    convolve(&x, &weight, &Hyper::of_conv(&options), LARGE_TILES)
 }
 
 /// A transposed convolution's forward: a convolution at stride 1, the strided adjoint
 /// ([`conv_adjoint`]) otherwise, Burn's own where that does not apply.
-fn transposed_forward(
+fn transposed_forward<const LARGE_TILES: bool>(
     x: FlexTensor,
     weight: FlexTensor,
     options: ConvTransposeOptions<2>,
@@ -187,7 +189,7 @@ fn transposed_forward(
     let adjoint = Hyper::of_transpose_adjoint(&options);
     let extra = lift(options.padding_out, 0);
     match adjoint.flipped(kernel_of(&weight), extra) {
-        Some(h) => convolve(&x, &swap_and_flip(weight), &h),
+        Some(h) => convolve(&x, &swap_and_flip(weight), &h, LARGE_TILES),
         None => {
             let output = transposed_size(&x.shape(), kernel_of(&weight), &options);
             strided_adjoint(&x, &weight, &adjoint, output, options.groups)
@@ -270,12 +272,12 @@ fn apply<B: ConvBackward, const D: usize>(
     x: Tensor<D>,
     weight: Tensor<D>,
     options: B::Options,
-    forward: fn(FlexTensor, FlexTensor, B::Options) -> FlexTensor,
+    [inference, training]: [fn(FlexTensor, FlexTensor, B::Options) -> FlexTensor; 2],
 ) -> Result<Tensor<D>, Tensor<D>> {
     Ok(match operands(x, weight)? {
-        Operands::Plain(x, w) => Tensor::from_primitive::<Flex>(forward(x, w, options)),
+        Operands::Plain(x, w) => Tensor::from_primitive::<Flex>(inference(x, w, options)),
         Operands::Tracked(x, w) => {
-            Tensor::from_primitive::<Ad>(record::<B>(x, w, options, forward))
+            Tensor::from_primitive::<Ad>(record::<B>(x, w, options, training))
         }
     })
 }
@@ -286,7 +288,8 @@ pub(in crate::kernels) fn conv2d(
     weight: Tensor<4>,
     options: ConvOptions<2>,
 ) -> Result<Tensor<4>, Tensor<4>> {
-    apply::<Conv2dBackward, 4>(x, weight, options, conv_nd_forward::<2>)
+    let forward = [conv_nd_forward::<2, true>, conv_nd_forward::<2, false>];
+    apply::<Conv2dBackward, 4>(x, weight, options, forward)
 }
 
 /// A 3-D convolution without bias; `Err(x)` as for [`conv2d`].
@@ -295,7 +298,8 @@ pub(in crate::kernels) fn conv3d(
     weight: Tensor<5>,
     options: ConvOptions<3>,
 ) -> Result<Tensor<5>, Tensor<5>> {
-    apply::<Conv3dBackward, 5>(x, weight, options, conv_nd_forward::<3>)
+    let forward = [conv_nd_forward::<3, true>, conv_nd_forward::<3, false>];
+    apply::<Conv3dBackward, 5>(x, weight, options, forward)
 }
 
 /// A 2-D transposed convolution without bias; `Err(x)` as for [`conv2d`].
@@ -304,7 +308,8 @@ pub(in crate::kernels) fn conv_transpose2d(
     weight: Tensor<4>,
     options: ConvTransposeOptions<2>,
 ) -> Result<Tensor<4>, Tensor<4>> {
-    apply::<ConvTranspose2dBackward, 4>(x, weight, options, transposed_forward)
+    let forward = [transposed_forward::<true>, transposed_forward::<false>];
+    apply::<ConvTranspose2dBackward, 4>(x, weight, options, forward)
 }
 
 /// A backward step of a two-input (x, weight) operation whose options are `Self::Options`.
@@ -385,7 +390,7 @@ fn conv_input_grad<const N: usize>(
 ) -> FlexTensor {
     let h = Hyper::of_conv(&options);
     if let Some(flipped) = h.flipped(kernel_of(&weight), [0; 3]) {
-        return convolve(&grad, &swap_and_flip(weight), &flipped);
+        return convolve(&grad, &swap_and_flip(weight), &flipped, false);
     }
     if let Some(dx) = strided_adjoint(&grad, &weight, &h, spatial(&x.shape()), options.groups) {
         return dx;
@@ -473,7 +478,7 @@ impl Backward<Flex, 2> for ConvTranspose2dBackward {
             grads.register::<Flex>(node.id, dw);
         }
         if let Some(node) = x_node {
-            grads.register::<Flex>(node.id, convolve(&grad, &weight, &adjoint));
+            grads.register::<Flex>(node.id, convolve(&grad, &weight, &adjoint, false));
         }
     }
 }

@@ -20,8 +20,8 @@
 use rayon::prelude::*;
 
 use super::algorithm::{Algorithm, kernels_by_rows};
-use super::chunks::{CHUNK, copy_short, multiversioned, store};
-use super::{Block, DisjointOut, Tiling, chunks};
+use super::chunks::{CHUNK, multiversioned, store};
+use super::{Block, DisjointOut, Tiling, sweeps};
 use crate::kernels::conv::geometry::ConvGeometry;
 
 /// Output tile side.
@@ -326,54 +326,9 @@ multiversioned! {
         range: (usize, usize),
         patches: &DisjointOut,
     ) / transform_patches_plain {
-        let ci_len = g.in_channels;
-        let nb = block.len;
-        let [_, ih, iw] = g.input;
-        let plane = ih * iw;
-        let item = &x[block.n * ci_len * plane..][..ci_len * plane];
-        let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
-        let (ih, iw) = (ih as isize, iw as isize);
-        let mut edge = [[0.0f32; SPAN]; 6];
-        let mut v = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let side = SIDE as isize;
-            let (r0, c0) = (side * chunk.ty as isize - ph, side * chunk.tx as isize - pw);
-            let inside = r0 >= 0 && c0 >= 0 && r0 + 6 <= ih && c0 + SPAN as isize <= iw;
-            // The columns of the chunk's span inside the input (for chunks at an edge).
-            let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
-            for ci in 0..ci_len {
-                let channel = &item[ci * plane..][..plane];
-                if inside {
-                    let base = (r0 * iw + c0) as usize;
-                    let rows = std::array::from_fn(|r| {
-                        let at = base + r * iw as usize;
-                        <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
-                    });
-                    patch_chunk(rows, &mut v);
-                } else {
-                    // Positions in the padding read zeros.
-                    for (r, row) in edge.iter_mut().enumerate() {
-                        *row = [0.0; SPAN];
-                        let y = r0 + r as isize;
-                        if (0..ih).contains(&y) && first < last {
-                            let src = &channel[(y * iw + first) as usize..(y * iw + last) as usize];
-                            row[(first - c0) as usize..(last - c0) as usize].copy_from_slice(src);
-                        }
-                    }
-                    patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
-                }
-                for (xi, values) in v.iter().enumerate() {
-                    // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
-                    // tiles are ours.
-                    unsafe {
-                        store(
-                            values,
-                            patches.span((xi * ci_len + ci) * nb + chunk.j, chunk.len),
-                            chunk.len,
-                        )
-                    };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::patches_by_chunk::<6, SPAN, TAPS>(g, tiling, x, block, range, patches, patch_chunk)
         }
     }
 }
@@ -393,36 +348,9 @@ multiversioned! {
         products: &DisjointOut,
         out: &DisjointOut,
     ) / outputs_plain {
-        let co_len = g.out_channels;
-        let nb = block.len;
-        let [_, oh, ow] = g.output;
-        let plane = oh * ow;
-        let item = block.n * co_len * plane;
-        let mut short = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let (y0, x0) = (SIDE * chunk.ty, SIDE * chunk.tx);
-            let (rows, cols) = ((oh - y0).min(SIDE), (ow - x0).min(SIDE * chunk.len));
-            for co in 0..co_len {
-                // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
-                // them; a short chunk's values are copied into a whole one.
-                let y = unsafe {
-                    let at = |xi: usize| products.span((xi * co_len + co) * nb + chunk.j, chunk.len);
-                    if chunk.len == CHUNK {
-                        output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
-                    } else {
-                        for (xi, values) in short.iter_mut().enumerate() {
-                            copy_short(at(xi), values.as_mut_ptr(), chunk.len);
-                        }
-                        output_chunk(std::array::from_fn(|xi| &short[xi]))
-                    }
-                };
-                let at = item + co * plane + y0 * ow + x0;
-                for (r, values) in y.iter().enumerate().take(rows) {
-                    // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
-                    // the output.
-                    unsafe { store(values, out.span(at + r * ow, cols), cols) };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::outputs_by_chunk::<4, WIDTH, TAPS>(g, tiling, block, range, (products, out), output_chunk)
         }
     }
 }
@@ -443,46 +371,9 @@ multiversioned! {
         range: (usize, usize),
         grads: &DisjointOut,
     ) / transform_grads_plain {
-        let co_len = g.out_channels;
-        let nb = block.len;
-        let [_, oh, ow] = g.output;
-        let plane = oh * ow;
-        let item = &dy[block.n * co_len * plane..][..co_len * plane];
-        let mut edge = [[0.0f32; WIDTH]; 4];
-        let mut m = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let (y0, x0) = (SIDE * chunk.ty, SIDE * chunk.tx);
-            let (rows, cols) = ((oh - y0).min(SIDE), (ow - x0).min(SIDE * chunk.len));
-            let whole = rows == SIDE && cols == WIDTH;
-            for co in 0..co_len {
-                let at = co * plane + y0 * ow + x0;
-                if whole {
-                    let rows = std::array::from_fn(|r| {
-                        let start = at + r * ow;
-                        <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
-                    });
-                    output_grad_chunk(rows, &mut m);
-                } else {
-                    for (r, row) in edge.iter_mut().enumerate() {
-                        *row = [0.0; WIDTH];
-                        if r < rows {
-                            row[..cols].copy_from_slice(&item[at + r * ow..][..cols]);
-                        }
-                    }
-                    output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
-                }
-                for (xi, values) in m.iter().enumerate() {
-                    // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these
-                    // tiles are ours.
-                    unsafe {
-                        store(
-                            values,
-                            grads.span((xi * co_len + co) * nb + chunk.j, chunk.len),
-                            chunk.len,
-                        )
-                    };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::grads_by_chunk::<4, WIDTH, TAPS>(g, tiling, dy, block, range, grads, output_grad_chunk)
         }
     }
 }

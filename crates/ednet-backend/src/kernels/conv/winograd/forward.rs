@@ -4,10 +4,10 @@
 use rayon::prelude::*;
 
 use super::algorithm::{Algorithm, F2, TileSize};
-use super::chunks::{CHUNK, copy_short, multiversioned, output_chunk, store};
+use super::chunks::{WIDTH, multiversioned, output_chunk};
 use super::f4::F4;
 use super::{
-    Block, DisjointOut, TAPS, Tiling, blocks, chunks, for_tile_ranges, grow, tiles_per_block,
+    Block, DisjointOut, TAPS, Tiling, blocks, for_tile_ranges, grow, sweeps, tiles_per_block,
 };
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::geometry::ConvGeometry;
@@ -175,36 +175,9 @@ multiversioned! {
         products: &DisjointOut,
         out: &DisjointOut,
     ) / outputs_plain {
-        let co_len = g.out_channels;
-        let nb = block.len;
-        let [_, oh, ow] = g.output;
-        let plane = oh * ow;
-        let item = block.n * co_len * plane;
-        let mut short = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
-            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
-            for co in 0..co_len {
-                // SAFETY: row `ξ * Co + co` of the products holds the block's tiles, these among
-                // them; a short chunk's values are copied into a whole one.
-                let y = unsafe {
-                    let at = |xi: usize| products.span((xi * co_len + co) * nb + chunk.j, chunk.len);
-                    if chunk.len == CHUNK {
-                        output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
-                    } else {
-                        for (xi, values) in short.iter_mut().enumerate() {
-                            copy_short(at(xi), values.as_mut_ptr(), chunk.len);
-                        }
-                        output_chunk(std::array::from_fn(|xi| &short[xi]))
-                    }
-                };
-                let at = item + co * plane + y0 * ow + x0;
-                for (r, values) in y.iter().enumerate().take(rows) {
-                    // SAFETY: `cols` positions of output row `y0 + r` from `x0`: this chunk's, in
-                    // the output.
-                    unsafe { store(values, out.span(at + r * ow, cols), cols) };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::outputs_by_chunk::<2, WIDTH, TAPS>(g, tiling, block, range, (products, out), output_chunk)
         }
     }
 }

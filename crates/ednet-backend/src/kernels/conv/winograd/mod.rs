@@ -28,6 +28,7 @@ mod algorithm;
 mod chunks;
 mod f4;
 mod forward;
+mod sweeps;
 mod weight_grad;
 
 pub use algorithm::TileSize;
@@ -38,7 +39,7 @@ use std::mem::MaybeUninit;
 
 use crate::kernels::buffers::DisjointOut;
 use crate::kernels::conv::geometry::ConvGeometry;
-use chunks::{CHUNK, SPAN, copy_short, multiversioned, patch_chunk, store};
+use chunks::{CHUNK, SPAN, multiversioned, patch_chunk, store};
 
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
@@ -113,6 +114,13 @@ pub fn forward_tiles(g: &ConvGeometry) -> Option<TileSize> {
     }
 }
 
+/// Whether F(2 x 2, 3 x 3) is faster than im2col on this convolution (its channel and
+/// position rule): where [`forward_tiles`] picks the large tiles, the forward of a training
+/// step falls back to this.
+pub fn small_tiles_fit(g: &ConvGeometry) -> bool {
+    shape_fits(g) && channels_fit(g) && g.output_len() >= MIN_POSITIONS
+}
+
 /// The shape conditions of every Winograd kernel: 2-D, a 3 x 3 kernel, stride and dilation 1.
 fn shape_fits(g: &ConvGeometry) -> bool {
     g.input[0] == 1
@@ -158,15 +166,20 @@ pub fn weight_grad_tiles(g: &ConvGeometry) -> Option<TileSize> {
         && g.output_len() >= MIN_LARGE_TILE_GRAD_POSITIONS;
     if large {
         Some(TileSize::Four)
-    } else if shape_fits(g)
+    } else {
+        small_grad_tiles_fit(g).then_some(TileSize::Two)
+    }
+}
+
+/// Whether F(2 x 2, 3 x 3)'s weight gradient is faster than im2col on this convolution: the
+/// channels of its forward pass, at least [`MIN_GRAD_IN_CHANNELS`] input channels and
+/// [`MIN_GRAD_POSITIONS`] output positions. Training steps use this rule alone (see
+/// [`super::forward::conv_forward_with`]).
+pub fn small_grad_tiles_fit(g: &ConvGeometry) -> bool {
+    shape_fits(g)
         && channels_fit(g)
         && g.in_channels >= MIN_GRAD_IN_CHANNELS
         && g.output_len() >= MIN_GRAD_POSITIONS
-    {
-        Some(TileSize::Two)
-    } else {
-        None
-    }
 }
 
 /// Output tiles per block of the forward pass with tiles of `side x side` outputs and `taps`
@@ -414,55 +427,9 @@ multiversioned! {
         range: (usize, usize),
         patches: &DisjointOut,
     ) / transform_patches_plain {
-        let ci_len = g.in_channels;
-        let nb = block.len;
-        let [_, ih, iw] = g.input;
-        let plane = ih * iw;
-        let item = &x[block.n * ci_len * plane..][..ci_len * plane];
-        let (ph, pw) = (g.padding[1] as isize, g.padding[2] as isize);
-        let (ih, iw) = (ih as isize, iw as isize);
-        let mut edge = [[0.0f32; SPAN]; 4];
-        let mut v = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let (r0, c0) = (2 * chunk.ty as isize - ph, 2 * chunk.tx as isize - pw);
-            let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= ih && c0 + SPAN as isize <= iw;
-            // The columns of the chunk's span inside the input (for chunks at an edge).
-            let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
-            for ci in 0..ci_len {
-                let channel = &item[ci * plane..][..plane];
-                if inside {
-                    let base = (r0 * iw + c0) as usize;
-                    let rows = std::array::from_fn(|r| {
-                        let at = base + r * iw as usize;
-                        <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
-                    });
-                    patch_chunk(rows, &mut v);
-                } else {
-                    // Positions in the padding read zeros.
-                    for (r, row) in edge.iter_mut().enumerate() {
-                        *row = [0.0; SPAN];
-                        let y = r0 + r as isize;
-                        if (0..ih).contains(&y) && first < last {
-                            let src = &channel[(y * iw + first) as usize..(y * iw + last) as usize];
-                            let dst = &mut row[(first - c0) as usize..(last - c0) as usize];
-                            // SAFETY: both slices hold `last - first <= SPAN` values.
-                            unsafe { copy_short(src.as_ptr(), dst.as_mut_ptr(), src.len()) };
-                        }
-                    }
-                    patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
-                }
-                for (xi, values) in v.iter().enumerate() {
-                    // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
-                    // tiles are ours.
-                    unsafe {
-                        store(
-                            values,
-                            patches.span((xi * ci_len + ci) * nb + chunk.j, chunk.len),
-                            chunk.len,
-                        )
-                    };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::patches_by_chunk::<4, SPAN, TAPS>(g, tiling, x, block, range, patches, patch_chunk)
         }
     }
 }

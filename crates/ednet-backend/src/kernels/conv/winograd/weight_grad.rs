@@ -4,10 +4,10 @@
 use rayon::prelude::*;
 
 use super::algorithm::{Algorithm, F2, TileSize};
-use super::chunks::{CHUNK, WIDTH, copy_short, multiversioned, output_grad_chunk, store};
+use super::chunks::{WIDTH, multiversioned, output_grad_chunk};
 use super::f4::F4;
 use super::{
-    Block, DisjointOut, PRODUCT_FLOATS, TAPS, Tiling, blocks, chunks, for_tile_ranges,
+    Block, DisjointOut, PRODUCT_FLOATS, TAPS, Tiling, blocks, for_tile_ranges, sweeps,
     whole_item_block,
 };
 use crate::kernels::conv::geometry::ConvGeometry;
@@ -144,48 +144,9 @@ multiversioned! {
         range: (usize, usize),
         grads: &DisjointOut,
     ) / transform_grads_plain {
-        let co_len = g.out_channels;
-        let nb = block.len;
-        let [_, oh, ow] = g.output;
-        let plane = oh * ow;
-        let item = &dy[block.n * co_len * plane..][..co_len * plane];
-        let mut edge = [[0.0f32; WIDTH]; 2];
-        let mut m = [[0.0f32; CHUNK]; TAPS];
-        for chunk in chunks(tiling, block, range) {
-            let (y0, x0) = (2 * chunk.ty, 2 * chunk.tx);
-            let (rows, cols) = ((oh - y0).min(2), (ow - x0).min(2 * chunk.len));
-            let whole = rows == 2 && cols == WIDTH;
-            for co in 0..co_len {
-                let at = co * plane + y0 * ow + x0;
-                if whole {
-                    let rows = std::array::from_fn(|r| {
-                        let start = at + r * ow;
-                        <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
-                    });
-                    output_grad_chunk(rows, &mut m);
-                } else {
-                    for (r, row) in edge.iter_mut().enumerate() {
-                        *row = [0.0; WIDTH];
-                        if r < rows {
-                            let src = &item[at + r * ow..][..cols];
-                            // SAFETY: both hold `cols <= WIDTH` values.
-                            unsafe { copy_short(src.as_ptr(), row.as_mut_ptr(), cols) };
-                        }
-                    }
-                    output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
-                }
-                for (xi, values) in m.iter().enumerate() {
-                    // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these
-                    // tiles are ours.
-                    unsafe {
-                        store(
-                            values,
-                            grads.span((xi * co_len + co) * nb + chunk.j, chunk.len),
-                            chunk.len,
-                        )
-                    };
-                }
-            }
+        // SAFETY: the caller's contract, passed on.
+        unsafe {
+            sweeps::grads_by_chunk::<2, WIDTH, TAPS>(g, tiling, dy, block, range, grads, output_grad_chunk)
         }
     }
 }
