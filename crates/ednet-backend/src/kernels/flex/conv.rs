@@ -267,12 +267,16 @@ fn operands<const D: usize>(x: Tensor<D>, weight: Tensor<D>) -> Result<Operands,
     }
 }
 
-/// Runs `forward` on the operands, recording backward `B` for autodiff ones.
+/// A convolution's forward on burn-flex tensors, given its options.
+type Forward<O> = fn(FlexTensor, FlexTensor, O) -> FlexTensor;
+
+/// Runs `inference` on plain operands, and `training` on autodiff ones, recording backward
+/// `B` (F(4 x 4, 3 x 3) Winograd runs in the first only).
 fn apply<B: ConvBackward, const D: usize>(
     x: Tensor<D>,
     weight: Tensor<D>,
     options: B::Options,
-    [inference, training]: [fn(FlexTensor, FlexTensor, B::Options) -> FlexTensor; 2],
+    [inference, training]: [Forward<B::Options>; 2],
 ) -> Result<Tensor<D>, Tensor<D>> {
     Ok(match operands(x, weight)? {
         Operands::Plain(x, w) => Tensor::from_primitive::<Flex>(inference(x, w, options)),
