@@ -12,7 +12,7 @@
 # Usage: scripts/gpu-check.sh [--small] [--dev] [--out FILE]
 #   --small: 64 x 128 inputs, batch 1, 2 timed runs (lavapipe is ~1000x slower than a GPU).
 #   --dev:   use the test build's profile instead of release (what `cargo test --features
-#            wgpu` already compiled: no second build; timings are then not for reporting).
+#            wgpu` compiles; timings are then not for reporting).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 

@@ -120,7 +120,7 @@ fn bad_input_gives_clear_errors() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(err.contains(expected), "{args:?}: {err}");
     }
-    if !cfg!(feature = "wgpu") {
+    if !cfg!(feature = "wgpu-untuned") {
         let args = with(&[("--backend", "wgpu")]);
         let o = infer(&args.iter().map(String::as_str).collect::<Vec<_>>());
         assert!(String::from_utf8_lossy(&o.stderr).contains("not compiled"));

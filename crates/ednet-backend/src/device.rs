@@ -60,7 +60,7 @@ impl BackendKind {
         match self {
             BackendKind::Flex => cfg!(feature = "flex"),
             BackendKind::Ndarray => cfg!(feature = "ndarray"),
-            BackendKind::Wgpu => cfg!(feature = "wgpu"),
+            BackendKind::Wgpu => cfg!(feature = "wgpu-untuned"),
             BackendKind::Vulkan => cfg!(feature = "vulkan"),
             BackendKind::Cuda => cfg!(feature = "cuda"),
         }
@@ -134,7 +134,7 @@ fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
         #[cfg(feature = "ndarray")]
         #[allow(deprecated)]
         BackendKind::Ndarray => return Ok(Device::ndarray()),
-        #[cfg(feature = "wgpu")]
+        #[cfg(feature = "wgpu-untuned")]
         BackendKind::Wgpu => return Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
         #[cfg(feature = "vulkan")]
         BackendKind::Vulkan => {
@@ -152,7 +152,7 @@ fn raw_device(kind: BackendKind) -> Result<Device, BackendError> {
 #[allow(unreachable_code, unused_variables)]
 fn raw_device_at(kind: BackendKind, index: usize) -> Result<Device, BackendError> {
     match kind {
-        #[cfg(feature = "wgpu")]
+        #[cfg(feature = "wgpu-untuned")]
         BackendKind::Wgpu if index > 0 => {
             return Ok(Device::wgpu(burn::tensor::DeviceKind::DiscreteGpu(index)));
         }
@@ -220,7 +220,7 @@ pub fn initialisation_device() -> Option<Device> {
 
 /// The adapter that wgpu's default choice (high performance) picks for `kind` (`Vulkan`: among
 /// the Vulkan adapters only), or `None` when there is none.
-#[cfg(feature = "wgpu")]
+#[cfg(feature = "wgpu-untuned")]
 fn adapter_info(kind: BackendKind) -> Option<burn::tensor::wgpu::wgpu::AdapterInfo> {
     use burn::tensor::wgpu::wgpu;
     let backends = if kind == BackendKind::Vulkan {
@@ -243,7 +243,7 @@ fn adapter_info(kind: BackendKind) -> Option<burn::tensor::wgpu::wgpu::AdapterIn
 /// graphics API. `None` for the CPU backends.
 pub fn describe_gpu(kind: BackendKind) -> Option<String> {
     match kind {
-        #[cfg(feature = "wgpu")]
+        #[cfg(feature = "wgpu-untuned")]
         BackendKind::Wgpu | BackendKind::Vulkan => {
             let info = adapter_info(kind)?;
             Some(format!(
@@ -258,7 +258,8 @@ pub fn describe_gpu(kind: BackendKind) -> Option<String> {
 
 /// Once per process, before a wgpu backend's first operation: on a software device (an
 /// adapter of type CPU, such as Mesa's lavapipe) CubeCL's autotuning is cut to its minimum
-/// (see [`crate::autotune`]), and the user is told so on stderr.
+/// (see [`crate::autotune`]), and the user is told so on stderr. (A `wgpu-untuned` build
+/// does not autotune: nothing to do.)
 #[allow(unused_variables)]
 fn prepare_gpu(kind: BackendKind) {
     #[cfg(feature = "wgpu")]

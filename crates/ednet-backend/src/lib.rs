@@ -15,7 +15,7 @@
 //! - [`cli`]: the command-line arguments every binary shares (backend, threads).
 //! - [`testing`]: the GPU device for test suites, or a clear skip.
 
-#[cfg(feature = "wgpu")]
+#[cfg(feature = "wgpu-untuned")]
 pub mod autotune;
 pub mod cli;
 pub mod cpu;

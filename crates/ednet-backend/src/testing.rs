@@ -9,7 +9,7 @@ use crate::device::{BackendKind, inference_device, training_device};
 /// How to get a GPU device on a machine without a GPU.
 pub const HOW_TO_GET_A_GPU_DEVICE: &str = "To run it without a GPU, install Mesa's software \
     Vulkan device (Debian / Ubuntu: apt-get install mesa-vulkan-drivers libvulkan1) and build \
-    with --features wgpu.";
+    with --features wgpu-untuned (the test command's) or wgpu.";
 
 /// The GPU backend the GPU suites test: `EDNET_GPU_BACKEND` (`wgpu`, `vulkan` or `cuda`),
 /// `wgpu` by default.

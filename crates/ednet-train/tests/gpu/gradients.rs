@@ -133,9 +133,11 @@ fn largest(maps: Vec<BTreeMap<ParamId, f64>>) -> BTreeMap<ParamId, f64> {
 /// flipping, see [`at_gpu_rounding_level`]); without the matrix-form bilinear resize this
 /// panicked in the backward pass (no bilinear interpolate backward on CubeCL); without the
 /// plain strides of one-channel convolution outputs the loss read 279.3 on wgpu against 44.2
-/// on burn-flex. On lavapipe (2 cores) this test, the first of the suite's to take [`SERIAL`],
-/// spends about 10 minutes with CubeCL tuning the training shapes (64 x 128, batch 2); the
-/// others reuse the tuning.
+/// on burn-flex; with autotuned kernels on lavapipe it read 44.375 in some runs (kernels
+/// picked by timings that swing with the machine's load), hence the suite's fixed kernels
+/// (`wgpu-untuned`). On lavapipe (2 cores) this test, the first of the suite's to take
+/// [`SERIAL`], takes about 200 s on those kernels (13 minutes in the autotuned build, most of
+/// it tuning the training shapes, 64 x 128, batch 2, which the other tests then reuse).
 #[test]
 fn a_training_step_on_the_gpu_equals_the_cpu_step() {
     let Some(gpu) = gpu() else { return };

@@ -1,13 +1,13 @@
 //! The GPU suite: the network and its training on a GPU backend (wgpu; `EDNET_GPU_BACKEND`
-//! picks another) against burn-flex. Runs when built with `--features wgpu` and a Vulkan
-//! device exists (lavapipe in CI); says why it skipped otherwise.
+//! picks another) against burn-flex. Runs when built with `--features wgpu-untuned` (the
+//! test command's: Burn's fixed kernels, the same on every run) or `wgpu` (autotuned) and a
+//! Vulkan device exists (lavapipe in CI); says why it skipped otherwise.
 //!
-//! One test binary, so one process: CubeCL compiles and tunes each kernel and shape once for
-//! every test that meets it. On lavapipe most of the suite's time is that tuning (it runs
-//! every candidate kernel once per shape). The step test ([`gradients`]) has the training
-//! shapes (64 x 128, batch 2) tuned; the tests of [`training`] and [`variants`] have those
-//! shapes too and take their turns after it ([`training::SERIAL`]), while the network's other
-//! tests ([`network`]), on shapes of their own, take theirs beside it.
+//! One test binary, so one process: CubeCL compiles (and in the `wgpu` build tunes) each
+//! kernel and shape once for every test that meets it. The step test ([`gradients`]) meets
+//! the training shapes (64 x 128, batch 2) first; the tests of [`training`] and [`variants`]
+//! have those shapes too and take their turns after it ([`training::SERIAL`]), while the
+//! network's other tests ([`network`]), on shapes of their own, take theirs beside it.
 
 #[path = "../common/mod.rs"]
 mod common;
