@@ -65,6 +65,8 @@ enum Command {
     Summary,
     /// Inference time per stage of the network (each stage run on its real input shape).
     Profile(Common),
+    /// Inference time of each convolution kernel call on the CPU, summed by shape and kernel.
+    Layers(Common),
 }
 
 fn main() -> ExitCode {
@@ -79,6 +81,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(c) => bench(c, Kind::TrainStep),
         Command::ForwardBackward(c) => bench(c, Kind::ForwardBackward),
         Command::Profile(c) => profile(c),
+        Command::Layers(c) => layers(c),
         Command::Summary => {
             println!(
                 "{}",
@@ -340,9 +343,126 @@ fn profile(c: Common) -> Result<()> {
     Ok(())
 }
 
+/// Inference time of every convolution kernel call on the CPU backend, summed per label
+/// (operation, shape and kernel) over `runs` timed forward passes after the warm-up, as
+/// milliseconds per forward pass.
+fn layers(c: Common) -> Result<()> {
+    use ednet_backend::kernels::timings::{record_kernel_timings, take_kernel_timings};
+    c.run_on
+        .configure_cpu(0)
+        .context("setting up the CPU runtime")?;
+    let backend = c.run_on.backend_or(BackendKind::Flex);
+    if backend != BackendKind::Flex {
+        bail!("`layers` times the burn-flex kernels: run it on the flex backend");
+    }
+    let device = inference_device(backend)?;
+    let model = EdNet::new_seeded(&EdNetConfig::default(), &device, 0);
+    let (left, right) = (input(&c, 1, &device), input(&c, 2, &device));
+    let forward =
+        || ednet_backend::cpu::on_worker(|| sync(model.forward(left.clone(), right.clone())));
+    for _ in 0..c.warmup {
+        forward();
+    }
+    let runs = c.runs.max(1);
+    record_kernel_timings(true);
+    let start = Instant::now();
+    for _ in 0..runs {
+        forward();
+    }
+    let total_ms = start.elapsed().as_secs_f64() * 1e3 / runs as f64;
+    record_kernel_timings(false);
+    let rows = per_label(&take_kernel_timings(), runs);
+    let kernels_ms: f64 = rows.iter().map(|r| r.ms).sum();
+    println!(
+        "| kernel call ({} x {}, batch {}, {} threads, {runs} runs) | calls per pass | ms per pass | share of the pass |",
+        c.height,
+        c.width,
+        c.batch,
+        threads_in_use(&c.run_on)
+    );
+    println!("| --- | --- | --- | --- |");
+    for row in &rows {
+        println!(
+            "| {} | {} | {:.1} | {:.1} % |",
+            row.label,
+            row.calls,
+            row.ms,
+            100.0 * row.ms / total_ms
+        );
+    }
+    println!(
+        "| all convolution kernels | {} | {kernels_ms:.0} | {:.0} % |",
+        rows.iter().map(|r| r.calls).sum::<usize>(),
+        100.0 * kernels_ms / total_ms
+    );
+    println!("| whole forward pass | | {total_ms:.0} | 100 % |");
+    Ok(())
+}
+
+/// One label's calls in a forward pass.
+#[derive(Debug, PartialEq)]
+struct LabelRow {
+    label: String,
+    /// Calls per forward pass.
+    calls: usize,
+    /// Milliseconds per forward pass.
+    ms: f64,
+}
+
+/// The timings of `runs` forward passes summed per label and divided by `runs`, the
+/// costliest first (ties by label).
+fn per_label(
+    timings: &[ednet_backend::kernels::timings::KernelTiming],
+    runs: usize,
+) -> Vec<LabelRow> {
+    let mut sums: std::collections::BTreeMap<&str, (usize, f64)> = Default::default();
+    for t in timings {
+        let entry = sums.entry(&t.label).or_default();
+        entry.0 += 1;
+        entry.1 += t.ms;
+    }
+    let mut rows: Vec<LabelRow> = sums
+        .into_iter()
+        .map(|(label, (calls, ms))| LabelRow {
+            label: label.to_string(),
+            calls: calls / runs,
+            ms: ms / runs as f64,
+        })
+        .collect();
+    rows.sort_by(|a, b| b.ms.total_cmp(&a.ms).then_with(|| a.label.cmp(&b.label)));
+    rows
+}
+
 #[cfg(test)]
 mod tests {
-    use super::median_of_sorted;
+    use super::{LabelRow, median_of_sorted, per_label};
+    use ednet_backend::kernels::timings::KernelTiming;
+
+    #[test]
+    fn kernel_timings_are_summed_per_label_and_pass() {
+        let t = |label: &str, ms: f64| KernelTiming {
+            label: label.into(),
+            ms,
+        };
+        // Two passes: "a" twice per pass, "b" once.
+        let timings = [
+            t("a", 1.0),
+            t("b", 10.0),
+            t("a", 2.0),
+            t("a", 3.0),
+            t("b", 14.0),
+            t("a", 4.0),
+        ];
+        let row = |label: &str, calls, ms| LabelRow {
+            label: label.into(),
+            calls,
+            ms,
+        };
+        assert_eq!(
+            per_label(&timings, 2),
+            [row("b", 1, 12.0), row("a", 2, 5.0)]
+        );
+    }
 
     #[test]
     fn the_median_is_the_middle_value_or_the_mean_of_the_middle_two() {

@@ -19,6 +19,7 @@ pub mod pointwise;
 pub mod simd;
 #[cfg(test)]
 mod test_support;
+pub mod timings;
 pub mod volume;
 
 #[cfg(any(test, feature = "testing"))]
@@ -560,5 +561,36 @@ mod tests {
             .with_padding(PaddingConfig2d::Same)
             .init(&device);
         assert_close("same", ours_2d(&same, x.clone()), same.forward(x));
+    }
+
+    #[test]
+    fn kernel_timings_name_each_call_while_recording() {
+        use timings::{record_kernel_timings, take_kernel_timings};
+        let device = Device::flex();
+        let x = Tensor::<4>::random([1, 3, 10, 12], Distribution::Default, &device);
+        let w = Tensor::<4>::random([4, 3, 3, 3], Distribution::Default, &device);
+        let strided = ConvOptions::new([2, 2], [1, 1], [1, 1], 1);
+        let y = Tensor::<4>::random([1, 4, 5, 6], Distribution::Default, &device);
+        let transposed = ConvTransposeOptions::new([2, 2], [1, 1], [1, 1], [1, 1], 1);
+        let run = || {
+            let _ = conv2d(x.clone(), w.clone(), None, strided.clone()).into_data();
+            let _ = conv_transpose2d(y.clone(), w.clone(), None, transposed.clone()).into_data();
+        };
+        // Other tests of this binary may run kernels meanwhile: look for these calls alone.
+        let ours = |t: &timings::KernelTiming| {
+            t.label == "conv 3->4 3x3 stride 2 at 5x6: im2col"
+                || t.label == "strided adjoint 4->3 3x3 stride 2 at 5x6"
+        };
+        record_kernel_timings(true);
+        run();
+        record_kernel_timings(false);
+        let recorded: Vec<_> = take_kernel_timings().into_iter().filter(ours).collect();
+        assert_eq!(recorded.len(), 2, "{recorded:?}");
+        assert!(recorded.iter().all(|t| t.ms >= 0.0 && t.ms.is_finite()));
+        run();
+        assert!(
+            !take_kernel_timings().iter().any(ours),
+            "recorded while off"
+        );
     }
 }

@@ -31,19 +31,35 @@ pub fn conv_forward_with(
     w: &[f32],
     large_tiles: bool,
 ) -> Vec<f32> {
-    use crate::kernels::conv::winograd::{TileSize, conv3x3_with, forward_tiles};
+    use crate::kernels::conv::winograd::conv3x3_with;
+    match forward_kernel(geometry, large_tiles) {
+        ForwardKernel::Winograd(tiles) => conv3x3_with(geometry, x, w, tiles),
+        ForwardKernel::DepthSlices => crate::kernels::conv::depth_slices::forward(geometry, x, w),
+        ForwardKernel::Im2col => im2col_forward(geometry, x, w),
+    }
+}
+
+/// The kernel that computes a convolution's forward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ForwardKernel {
+    /// Winograd's minimal filtering with these tiles ([`crate::kernels::conv::winograd`]).
+    Winograd(crate::kernels::conv::winograd::TileSize),
+    /// 3-D kernels by depth slice ([`crate::kernels::conv::depth_slices`]).
+    DepthSlices,
+    /// im2col + matrix products by tile ([`im2col_forward`]; small maps split by channel).
+    Im2col,
+}
+
+/// The kernel [`conv_forward_with`] runs on this geometry.
+pub fn forward_kernel(geometry: &ConvGeometry, large_tiles: bool) -> ForwardKernel {
+    use crate::kernels::conv::winograd::{TileSize, forward_tiles, small_tiles_fit};
     match forward_tiles(geometry) {
-        Some(TileSize::Four) if large_tiles => return conv3x3_with(geometry, x, w, TileSize::Four),
-        Some(TileSize::Four) if crate::kernels::conv::winograd::small_tiles_fit(geometry) => {
-            return conv3x3_with(geometry, x, w, TileSize::Two);
-        }
-        Some(TileSize::Two) => return conv3x3_with(geometry, x, w, TileSize::Two),
-        _ => {}
+        Some(TileSize::Four) if large_tiles => ForwardKernel::Winograd(TileSize::Four),
+        Some(TileSize::Four) if small_tiles_fit(geometry) => ForwardKernel::Winograd(TileSize::Two),
+        Some(TileSize::Two) => ForwardKernel::Winograd(TileSize::Two),
+        _ if crate::kernels::conv::depth_slices::applies(geometry) => ForwardKernel::DepthSlices,
+        _ => ForwardKernel::Im2col,
     }
-    if crate::kernels::conv::depth_slices::applies(geometry) {
-        return crate::kernels::conv::depth_slices::forward(geometry, x, w);
-    }
-    im2col_forward(geometry, x, w)
 }
 
 /// [`conv_forward`] as im2col + GEMM, whatever the geometry.

@@ -30,11 +30,13 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use crate::kernels::conv::adjoint;
-use crate::kernels::conv::forward::conv_forward_with;
+use crate::kernels::conv::forward::{ForwardKernel, conv_forward_with, forward_kernel};
 use crate::kernels::conv::geometry::ConvGeometry;
 use crate::kernels::conv::weight_grad::conv_weight_grad;
+use crate::kernels::conv::winograd::TileSize;
 use crate::kernels::flex::operand::{Ad, AdTensor, Operand, operand};
 use crate::kernels::pointwise::build;
+use crate::kernels::timings::timed;
 
 /// Stride, padding (before, after) and dilation of a convolution, spatial axes as (depth,
 /// height, width).
@@ -126,12 +128,23 @@ fn geometry(x: &Shape, w: &Shape, h: &Hyper) -> Option<ConvGeometry> {
 fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper, large_tiles: bool) -> FlexTensor {
     let g = geometry(&x.shape(), &w.shape(), h).expect("kernel larger than the padded input");
     let (xc, wc) = (x.to_contiguous(), w.to_contiguous());
-    let y = conv_forward_with(
-        &g,
-        xc.as_slice::<f32>().expect("contiguous f32"),
-        wc.as_slice::<f32>().expect("contiguous f32"),
-        large_tiles,
-    );
+    let label = || {
+        let kernel = match forward_kernel(&g, large_tiles) {
+            ForwardKernel::Winograd(TileSize::Four) => "Winograd F(4x4, 3x3)",
+            ForwardKernel::Winograd(TileSize::Two) => "Winograd F(2x2, 3x3)",
+            ForwardKernel::DepthSlices => "by depth slice",
+            ForwardKernel::Im2col => "im2col",
+        };
+        format!("conv {}: {kernel}", describe(&g, g.output))
+    };
+    let y = timed(label, || {
+        conv_forward_with(
+            &g,
+            xc.as_slice::<f32>().expect("contiguous f32"),
+            wc.as_slice::<f32>().expect("contiguous f32"),
+            large_tiles,
+        )
+    });
     let mut shape = vec![g.batch, g.out_channels];
     shape.extend_from_slice(if x.shape().num_dims() == 4 {
         &g.output[1..]
@@ -139,6 +152,27 @@ fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper, large_tiles: bool) -> Fle
         &g.output[..]
     });
     FlexTensor::from_data(TensorData::new(y, shape))
+}
+
+/// `Ci->Co KxK stride S at HxW` of a convolution, at spatial size `at` (2-D sizes without
+/// their depth of 1; one stride where every axis has it).
+fn describe(g: &ConvGeometry, at: [usize; 3]) -> String {
+    let two_d = g.input[0] == 1 && g.kernel[0] == 1 && at[0] == 1 && g.stride[0] == 1;
+    let sizes = |v: [usize; 3]| {
+        let v = if two_d { &v[1..] } else { &v[..] };
+        v.iter().map(usize::to_string).collect::<Vec<_>>().join("x")
+    };
+    let stride = match g.stride {
+        [s, h, w] if h == w && (two_d || s == h) => h.to_string(),
+        other => sizes(other),
+    };
+    format!(
+        "{}->{} {} stride {stride} at {}",
+        g.in_channels,
+        g.out_channels,
+        sizes(g.kernel),
+        sizes(at)
+    )
 }
 
 /// `weight` with its two channel axes swapped and its taps flipped on every spatial axis:
@@ -237,11 +271,21 @@ fn strided_adjoint(
         return None;
     }
     let (dyc, wc) = (dy.to_contiguous(), w.to_contiguous());
-    let values = adjoint::conv_adjoint(
-        &g,
-        dyc.as_slice::<f32>().expect("contiguous f32"),
-        wc.as_slice::<f32>().expect("contiguous f32"),
-    );
+    let label = || {
+        let reversed = ConvGeometry {
+            in_channels: g.out_channels,
+            out_channels: g.in_channels,
+            ..g
+        };
+        format!("strided adjoint {}", describe(&reversed, g.output))
+    };
+    let values = timed(label, || {
+        adjoint::conv_adjoint(
+            &g,
+            dyc.as_slice::<f32>().expect("contiguous f32"),
+            wc.as_slice::<f32>().expect("contiguous f32"),
+        )
+    });
     let mut shape = vec![g.batch, g.in_channels];
     shape.extend_from_slice(if dy_shape.num_dims() == 4 {
         &input[1..]

@@ -60,9 +60,10 @@ const MIN_CHANNEL_BALANCE: usize = 25;
 const MIN_GRAD_IN_CHANNELS: usize = 80;
 
 /// Fewest output positions per batch item for the forward pass: on smaller maps the
-/// transformed kernels (up to 32 MB) cost more than the saved multiplications. Per item, so
-/// that a batch computes each item exactly as a batch of one does.
-const MIN_POSITIONS: usize = 512;
+/// transformed kernels (up to 32 MB) cost more than the saved multiplications (the 12 x 40
+/// maps of a 384 x 1280 input gain, 10 x 20 did not). Per item, so that a batch computes
+/// each item exactly as a batch of one does.
+const MIN_POSITIONS: usize = 480;
 
 /// Fewest output positions per batch item for the weight gradient (the kernel transform is
 /// paid once per call there, so smaller maps than the forward's still gain).
@@ -789,10 +790,11 @@ mod tests {
         assert!(!forward((128, 128), (32, 32), 3, 1, 2, 2));
         assert!(!forward((128, 128), (32, 32), 5, 1, 2, 1));
         assert!(!forward((128, 1), (32, 32), 3, 1, 1, 1));
-        // 512 output positions and more (16 x 32, padding 1), not fewer.
-        assert!(forward((512, 512), (16, 32), 3, 1, 1, 1));
+        // 480 output positions and more (12 x 40, padding 1: the 1/32 maps of 384 x 1280), not
+        // fewer.
+        assert!(forward((512, 512), (12, 40), 3, 1, 1, 1));
         assert!(grad((512, 512), (16, 32), 3, 1, 1, 1));
-        assert!(!forward((512, 512), (16, 30), 3, 1, 1, 1));
+        assert!(!forward((512, 512), (16, 29), 3, 1, 1, 1));
         // The weight gradient from 200 positions.
         assert!(grad((512, 512), (10, 20), 3, 1, 1, 1));
         assert!(!grad((512, 512), (10, 19), 3, 1, 1, 1));
@@ -815,11 +817,11 @@ mod tests {
         // 16 x 16 channels: balance 8; 15 input channels: too few.
         assert_eq!(tiles((16, 16), (64, 64)), None);
         assert_eq!(tiles((15, 512), (64, 64)), None);
-        // Smaller maps: F(2 x 2, 3 x 3) where its channel rule holds, from 512 positions.
+        // Smaller maps: F(2 x 2, 3 x 3) where its channel rule holds, from 480 positions.
         assert_eq!(tiles((512, 512), (24, 39)), Some(TileSize::Two));
-        assert_eq!(tiles((512, 512), (16, 32)), Some(TileSize::Two));
+        assert_eq!(tiles((512, 512), (12, 40)), Some(TileSize::Two));
         assert_eq!(tiles((32, 32), (24, 39)), None);
-        assert_eq!(tiles((512, 512), (16, 30)), None);
+        assert_eq!(tiles((512, 512), (16, 29)), None);
         // The weight gradient: F(4 x 4, 3 x 3) from 80 input and 64 output channels and 3200
         // positions, F(2 x 2, 3 x 3) below.
         let grad = |(ci, co), size| weight_grad_tiles(&geometry_2d(1, ci, co, size, 3, 1, 1, 1));
