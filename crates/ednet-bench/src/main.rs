@@ -150,9 +150,7 @@ fn train_batch(c: &Common) -> Batch {
 
 fn bench(c: Common, kind: Kind) -> Result<()> {
     let backward = kind != Kind::Inference;
-    if !c.height.is_multiple_of(64) || !c.width.is_multiple_of(64) || c.runs == 0 {
-        bail!("--height and --width must be multiples of 64 and --runs at least 1");
-    }
+    check_sizes(&c)?;
     c.run_on
         .configure_cpu(0)
         .context("setting up the CPU runtime")?;
@@ -253,6 +251,15 @@ fn bench(c: Common, kind: Kind) -> Result<()> {
     Ok(())
 }
 
+/// The input size and run count every measurement needs: sides that are multiples of 64
+/// (the encoder goes down to 1/64) and at least one timed run.
+fn check_sizes(c: &Common) -> Result<()> {
+    if !c.height.is_multiple_of(64) || !c.width.is_multiple_of(64) || c.runs == 0 {
+        bail!("--height and --width must be multiples of 64 and --runs at least 1");
+    }
+    Ok(())
+}
+
 /// Runs `f` `runs` times after one warm-up and returns the median milliseconds; `f` must
 /// read its result back so that lazy backends finish.
 fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
@@ -286,6 +293,7 @@ fn sync(t: Tensor<4>) {
 /// Inference time of each of the network's five stages, each run on the real output of
 /// the stages before it.
 fn profile(c: Common) -> Result<()> {
+    check_sizes(&c)?;
     c.run_on
         .configure_cpu(0)
         .context("setting up the CPU runtime")?;
@@ -348,6 +356,7 @@ fn profile(c: Common) -> Result<()> {
 /// milliseconds per forward pass.
 fn layers(c: Common) -> Result<()> {
     use ednet_backend::kernels::timings::{record_kernel_timings, take_kernel_timings};
+    check_sizes(&c)?;
     c.run_on
         .configure_cpu(0)
         .context("setting up the CPU runtime")?;
@@ -363,7 +372,7 @@ fn layers(c: Common) -> Result<()> {
     for _ in 0..c.warmup {
         forward();
     }
-    let runs = c.runs.max(1);
+    let runs = c.runs;
     record_kernel_timings(true);
     let start = Instant::now();
     for _ in 0..runs {
