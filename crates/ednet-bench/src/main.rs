@@ -65,7 +65,8 @@ enum Command {
     Summary,
     /// Inference time per stage of the network (each stage run on its real input shape).
     Profile(Common),
-    /// Inference time of each convolution kernel call on the CPU, summed by shape and kernel.
+    /// Inference time of each kernel call on the CPU (convolutions, batch norm, rectifiers,
+    /// biases, cost volumes), summed by operation, shape and kernel.
     Layers(Common),
 }
 
@@ -351,9 +352,9 @@ fn profile(c: Common) -> Result<()> {
     Ok(())
 }
 
-/// Inference time of every convolution kernel call on the CPU backend, summed per label
-/// (operation, shape and kernel) over `runs` timed forward passes after the warm-up, as
-/// milliseconds per forward pass.
+/// Inference time of every timed kernel call on the CPU backend (convolutions, batch norm,
+/// rectifiers, biases, cost volumes), summed per label (operation, shape and kernel) over
+/// `runs` timed forward passes after the warm-up, as milliseconds per forward pass.
 fn layers(c: Common) -> Result<()> {
     use ednet_backend::kernels::timings::{record_kernel_timings, take_kernel_timings};
     check_sizes(&c)?;
@@ -400,7 +401,7 @@ fn layers(c: Common) -> Result<()> {
         );
     }
     println!(
-        "| all convolution kernels | {} | {kernels_ms:.0} | {:.0} % |",
+        "| all timed kernels | {} | {kernels_ms:.0} | {:.0} % |",
         rows.iter().map(|r| r.calls).sum::<usize>(),
         100.0 * kernels_ms / total_ms
     );

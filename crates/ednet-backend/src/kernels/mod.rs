@@ -572,20 +572,27 @@ mod tests {
         let strided = ConvOptions::new([2, 2], [1, 1], [1, 1], 1);
         let y = Tensor::<4>::random([1, 4, 5, 6], Distribution::Default, &device);
         let transposed = ConvTransposeOptions::new([2, 2], [1, 1], [1, 1], [1, 1], 1);
+        let ones = Tensor::<1>::ones([4], &device);
         let run = || {
             let _ = conv2d(x.clone(), w.clone(), None, strided.clone()).into_data();
             let _ = conv_transpose2d(y.clone(), w.clone(), None, transposed.clone()).into_data();
+            let [g, b, m, v] = [0.5, 0.1, 0.2, 2.0].map(|c| ones.clone().mul_scalar(c));
+            let _ = relu(batch_norm(y.clone(), g, b, m, v, 1e-5)).into_data();
         };
         // Other tests of this binary may run kernels meanwhile: look for these calls alone.
-        let ours = |t: &timings::KernelTiming| {
-            t.label == "conv 3->4 3x3 stride 2 at 5x6: im2col"
-                || t.label == "strided adjoint 4->3 3x3 stride 2 at 5x6"
-        };
+        let labels = [
+            "conv 3->4 3x3 stride 2 at 5x6: im2col",
+            "strided adjoint 4->3 3x3 stride 2 at 5x6",
+            "batch norm 4 channels at 5x6",
+            "rectifier 4 channels at 5x6",
+        ];
+        let ours = |t: &timings::KernelTiming| labels.contains(&t.label.as_str());
         record_kernel_timings(true);
         run();
         record_kernel_timings(false);
         let recorded: Vec<_> = take_kernel_timings().into_iter().filter(ours).collect();
-        assert_eq!(recorded.len(), 2, "{recorded:?}");
+        let names: Vec<&str> = recorded.iter().map(|t| t.label.as_str()).collect();
+        assert_eq!(names, labels, "{recorded:?}");
         assert!(recorded.iter().all(|t| t.ms >= 0.0 && t.ms.is_finite()));
         run();
         assert!(

@@ -1,6 +1,7 @@
-//! Opt-in wall-clock timings of the burn-flex convolution kernels, one record per call, for
-//! finding where an inference's time goes (`ednet-bench layers`). Off by default; when off, a
-//! kernel call pays one relaxed atomic load. Recording changes no computation.
+//! Opt-in wall-clock timings of the burn-flex kernels (convolutions, batch norm, rectifiers,
+//! biases, cost volumes), one record per call, for finding where an inference's time goes
+//! (`ednet-bench layers`). Off by default; when off, a kernel call pays one relaxed atomic
+//! load. Recording changes no computation.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -6,8 +6,9 @@
 //! One test binary, so one process: CubeCL compiles (and in the `wgpu` build tunes) each
 //! kernel and shape once for every test that meets it. The step test ([`gradients`]) meets
 //! the training shapes (64 x 128, batch 2) first; the tests of [`training`] and [`variants`]
-//! have those shapes too and take their turns after it ([`training::SERIAL`]), while the
-//! network's other tests ([`network`]), on shapes of their own, take theirs beside it.
+//! (batches of one 64 x 128 pair, where one suffices: on lavapipe the time goes with the
+//! pixels) take their turns after it ([`training::SERIAL`]), while the network's other tests
+//! ([`network`]), on small shapes of their own, take theirs beside it.
 
 #[path = "../common/mod.rs"]
 mod common;

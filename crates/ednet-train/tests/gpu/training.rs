@@ -29,9 +29,10 @@ pub(crate) fn gpu() -> Option<Device> {
     gpu_or_skip(true)
 }
 
-/// The GPU tests on the training shapes (64 x 128, batch 2) take turns: the first of them,
-/// the step test, has CubeCL tune those shapes, and the others reuse that tuning (two tests
-/// meeting an untuned shape at once would both tune it).
+/// The GPU tests on the network's training and evaluation shapes take turns: the first of
+/// them, the step test, has CubeCL compile (and in the `wgpu` build tune) the kernels, and the
+/// others reuse them (two tests meeting a new kernel at once would both compile or tune it,
+/// and on a software device each would slow the other).
 pub(crate) static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Every float parameter of a module by id, as values.
@@ -229,10 +230,12 @@ fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
     );
 }
 
-/// The smoke config's overrides of the GPU runs but the backend: 64 x 128 crops (the step
-/// test's shapes, which this process has tuned by then), no validation, `steps` steps.
+/// The smoke config's overrides of the GPU runs but the backend: batches of one 64 x 128 crop
+/// (the software device's time goes with the pixels: a batch of two took 657 s for this
+/// file's in-process smoke run on lavapipe), no validation, `steps` steps.
 fn smoke_overrides(steps: usize) -> Vec<String> {
     vec![
+        "train.batch_size=1".into(),
         "train.crop=[64, 128]".into(),
         "validation.at_start=false".into(),
         "validation.every_epochs=0".into(),
@@ -298,8 +301,9 @@ fn assert_checkpoint_agrees_with_the_cpu(run: &Path, gpu: &Device) {
 
 /// The smoke run on the GPU through the calls `ednet-train` makes (`TrainConfig::load` with
 /// `--backend`'s override, `run::train`, `run::resume_config` for `--resume`), in this
-/// process so that the step test's tuning is reused (a new `ednet-train` process tunes every
-/// shape again: see the next test): one step, resumed for two more, gives the losses of three
+/// process so that the step test's compiled kernels are reused (a new `ednet-train` process
+/// compiles, and in the `wgpu` build tunes, every kernel again: see the CLI test below), on
+/// batches of one ([`smoke_overrides`]): one step, resumed for two more, gives the losses of three
 /// uninterrupted steps (within 1e-5). The second step's loss reads the weights and the data
 /// order that the resume restored, the third also the Adam moments (the second step's update
 /// reads them). (The checkpoint's evaluation on the GPU: the next test.) Without the

@@ -1,9 +1,8 @@
-//! The eval-mode forward of every variant on the GPU against burn-flex, on the step test's
-//! batch size and crop (two pairs of 64 x 128). The convolutions then have the shapes that
-//! the step test ([`crate::gradients`]) has CubeCL tune in its forward pass, so these tests
-//! take their turns after it ([`SERIAL`]) and reuse that tuning; on a batch of one they had
-//! shapes of their own, and the first of them (EDNet-F) spent 717 s tuning beside the step
-//! test on lavapipe.
+//! The eval-mode forward of every variant on the GPU against burn-flex, on one pair of
+//! 64 x 128 (the step test's crop; a batch of two took twice the time on lavapipe, 26 s
+//! against 15 s for EDNet-NR alone; a batch of two through every layer is the step test's
+//! training forward). They take their turns after the step test ([`SERIAL`]), which has CubeCL
+//! compile the network's kernels first.
 
 use ednet_model::Variant;
 
@@ -18,7 +17,7 @@ macro_rules! eval_forward_tests {
             fn $test() {
                 let Some(gpu) = gpu() else { return };
                 let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-                eval_forward_agrees(&gpu, Variant::$variant, 2, (64, 128));
+                eval_forward_agrees(&gpu, Variant::$variant, 1, (64, 128));
             }
         )*
         /// The variants the tests above run.

@@ -17,6 +17,7 @@ use burn_autodiff::ops::{Backward, Ops, OpsKind};
 use burn_flex::FlexTensor;
 
 use crate::kernels::flex::operand::{Ad, Operand, kind, operand};
+use crate::kernels::timings::timed;
 use crate::kernels::volume::concatenation::{self, VolumeConvShape};
 use crate::kernels::volume::correlation::{
     CorrelationShape, correlation_backward, correlation_forward,
@@ -46,7 +47,13 @@ fn slice(t: &FlexTensor) -> &[f32] {
 /// The volume of two plain tensors of shape `s`.
 fn forward(s: &CorrelationShape, left: &FlexTensor, right: &FlexTensor) -> FlexTensor {
     let (left, right) = (contiguous(left), contiguous(right));
-    let volume = correlation_forward(s, slice(&left), slice(&right));
+    let label = || {
+        let (c, l, h, w) = (s.channels, s.levels, s.height, s.width);
+        format!("correlation volume {c} channels, {l} levels at {h}x{w}")
+    };
+    let volume = timed(label, || {
+        correlation_forward(s, slice(&left), slice(&right))
+    });
     let shape = vec![s.batch, s.levels, s.height, s.width];
     FlexTensor::from_data(TensorData::new(volume, shape))
 }
@@ -161,7 +168,13 @@ pub(in crate::kernels) fn concatenation_volume_conv3d(
 fn combine(p: Tensor<4>, q: Tensor<4>, s: VolumeConvShape) -> Tensor<5> {
     let output = |p: &FlexTensor, q: &FlexTensor| {
         let (p, q) = (contiguous(p), contiguous(q));
-        let out = concatenation::combine(&s, slice(&p), slice(&q));
+        let label = || {
+            let (o, l, h, w) = (s.out_channels, s.levels, s.height, s.width);
+            format!(
+                "concatenation volume conv {o} channels, {l} levels at {h}x{w}: partial maps summed"
+            )
+        };
+        let out = timed(label, || concatenation::combine(&s, slice(&p), slice(&q)));
         let shape = vec![s.batch, s.out_channels, s.levels, s.height, s.width];
         FlexTensor::from_data(TensorData::new(out, shape))
     };

@@ -22,6 +22,7 @@ use crate::kernels::pointwise::{
     Planes, add_channel_bias, batch_norm_backward, channel_moments, channel_sums, inv_std,
     normalising_affine, rectify, rectify_backward, scale_shift, scale_shift_in_place,
 };
+use crate::kernels::timings::timed;
 
 /// The contiguous f32 values of a burn-flex tensor.
 fn values(t: &FlexTensor) -> FlexTensor {
@@ -34,6 +35,15 @@ fn slice(t: &FlexTensor) -> &[f32] {
 
 fn tensor(values: Vec<f32>, shape: Shape) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
+}
+
+/// The timings label of a pointwise `op` on a tensor of `shape`, e.g. `batch norm 32 channels
+/// at 48x96x320`.
+fn label(op: &str, shape: &Shape) -> String {
+    let sizes: Vec<String> = (2..shape.num_dims())
+        .map(|i| shape[i].to_string())
+        .collect();
+    format!("{op} {} channels at {}", shape[1], sizes.join("x"))
 }
 
 /// The `[batch, channels, plane]` layout of a shape of rank >= 2.
@@ -53,10 +63,16 @@ pub(in crate::kernels) fn rectifier<const D: usize>(
 ) -> Result<Tensor<D>, Tensor<D>> {
     // In place: a buffer shared with another tensor is copied first (copy on write).
     let forward = |x: FlexTensor| {
-        let mut y = x.to_contiguous();
-        drop(x);
-        rectify(y.storage_mut::<f32>(), slope);
-        y
+        let shape = x.shape();
+        timed(
+            || label("rectifier", &shape),
+            || {
+                let mut y = x.to_contiguous();
+                drop(x);
+                rectify(y.storage_mut::<f32>(), slope);
+                y
+            },
+        )
     };
     match kind(&x) {
         Some(false) => {
@@ -108,9 +124,14 @@ pub(in crate::kernels) fn add_bias<const D: usize>(
     bias: &Tensor<1>,
 ) -> Result<Tensor<D>, Tensor<D>> {
     let add = |y: &mut FlexTensor, bias: &FlexTensor| {
-        let layout = planes(&y.shape());
-        let bias = values(bias);
-        add_channel_bias(y.storage_mut::<f32>(), &layout, slice(&bias));
+        let shape = y.shape();
+        timed(
+            || label("bias", &shape),
+            || {
+                let bias = values(bias);
+                add_channel_bias(y.storage_mut::<f32>(), &planes(&shape), slice(&bias));
+            },
+        )
     };
     match (kind(&y), operand(bias)) {
         (Some(false), Some(Operand::Plain(b))) => {
@@ -181,10 +202,18 @@ pub(in crate::kernels) fn batch_norm<const D: usize>(
         return Err(x);
     };
     let (scale, shift) = normalising_affine(slice(&g), slice(&b), slice(&m), slice(&v), epsilon);
-    // In place unless the buffer is shared (copy on write).
-    let mut y = values(&x.try_into_primitive::<Flex>().expect("checked"));
-    let layout = planes(&y.shape());
-    scale_shift_in_place(y.storage_mut::<f32>(), &layout, &scale, &shift);
+    let x = x.try_into_primitive::<Flex>().expect("checked");
+    let shape = x.shape();
+    let y = timed(
+        || label("batch norm", &shape),
+        || {
+            // In place unless the buffer is shared (copy on write).
+            let mut y = values(&x);
+            drop(x);
+            scale_shift_in_place(y.storage_mut::<f32>(), &planes(&shape), &scale, &shift);
+            y
+        },
+    );
     Ok(Tensor::from_primitive::<Flex>(y))
 }
 
