@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 
 use ednet_train::checkpoint::{find, read_state};
 
+use crate::run_files::eval_mode_state;
+
 fn smoke_config() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/smoke.toml")
 }
@@ -58,18 +60,6 @@ fn step_numbers(run_dir: &Path) -> Vec<u64> {
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .filter_map(|v| v["step"].as_u64())
         .collect()
-}
-
-/// The validation records of a run's `metrics.jsonl` and its latest weights' bytes.
-fn eval_mode_state(run_dir: &Path) -> (Vec<String>, Vec<u8>) {
-    let records = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .filter(|l| !l.contains("\"loss\""))
-        .map(String::from)
-        .collect();
-    let weights = std::fs::read(run_dir.join("checkpoints/latest/model.safetensors")).unwrap();
-    (records, weights)
 }
 
 /// [`eval_mode_state`] of the run of [`start`] left to finish.

@@ -13,3 +13,4 @@ mod parallel;
 mod photometric;
 mod resume;
 mod run;
+mod run_files;

@@ -9,6 +9,8 @@ use ednet_train::checkpoint::{self, read_state};
 use ednet_train::config::TrainConfig;
 use ednet_train::run::{Ending, RunOptions, train};
 
+use crate::run_files::eval_mode_state;
+
 /// The smoke config with the paper's augmentation (`aanet`), 2 epochs of 4 steps on 64 x 64
 /// crops, validated on one pair after each epoch.
 fn config(extra: &[&str]) -> TrainConfig {
@@ -44,21 +46,6 @@ fn losses(run_dir: &Path) -> Vec<(u64, u64, u64)> {
             )
         })
         .collect()
-}
-
-/// The validation records of `metrics.jsonl` and the bytes of the latest checkpoint's
-/// weights (running statistics included).
-fn eval_mode_state(run_dir: &Path) -> (Vec<String>, Vec<u8>) {
-    let records = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
-        .unwrap()
-        .lines()
-        .filter(|l| !l.contains("\"loss\""))
-        .map(String::from)
-        .collect();
-    let weights = checkpoint::find(&run_dir.join("checkpoints"), "latest")
-        .unwrap()
-        .join(ednet_model::weights::CHECKPOINT_WEIGHTS_FILE);
-    (records, std::fs::read(weights).unwrap())
 }
 
 fn resume(run_dir: &Path, overrides: &[&str]) -> ednet_train::run::RunSummary {
