@@ -231,8 +231,7 @@ fn two_gpu_device_handles_give_the_loss_and_gradients_of_one() {
 }
 
 /// The smoke config's overrides of the GPU runs but the backend: batches of one 64 x 128 crop
-/// (the software device's time goes with the pixels: a batch of two took 657 s for this
-/// file's in-process smoke run on lavapipe), no validation, `steps` steps.
+/// (a software device's time goes with the pixels), no validation, `steps` steps.
 fn smoke_overrides(steps: usize) -> Vec<String> {
     vec![
         "train.batch_size=1".into(),

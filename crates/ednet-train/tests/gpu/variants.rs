@@ -1,7 +1,6 @@
 //! The eval-mode forward of every variant on the GPU against burn-flex, on one pair of
-//! 64 x 128 (the step test's crop; a batch of two took twice the time on lavapipe, 26 s
-//! against 15 s for EDNet-NR alone; a batch of two through every layer is the step test's
-//! training forward). They take their turns after the step test ([`SERIAL`]), which has CubeCL
+//! 64 x 128 (the step test's crop; a batch of two takes twice the time on a software device,
+//! and a batch of two through every layer is the step test's training forward). They take their turns after the step test ([`SERIAL`]), which has CubeCL
 //! compile the network's kernels first.
 
 use ednet_model::Variant;
