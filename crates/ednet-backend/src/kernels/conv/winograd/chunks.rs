@@ -6,6 +6,7 @@
 //! [`super::tests::output_grad_tile`].
 
 use super::TAPS;
+use super::algorithm::F2;
 pub(super) use crate::kernels::simd::short_copy::copy_short;
 
 /// Tiles per chunk: one AVX-512 vector of floats, two AVX2 vectors.
@@ -107,5 +108,26 @@ pub(super) fn output_grad_chunk(dy: [&[f32; WIDTH]; 2], m: &mut [[f32; CHUNK]; T
             m[r * 4 + 2][t] = a - b;
             m[r * 4 + 3][t] = -b;
         }
+    }
+}
+
+impl super::sweeps::PatchChunk<4, SPAN, TAPS> for F2 {
+    #[inline(always)]
+    fn patch_chunk(rows: [&[f32; SPAN]; 4], v: &mut [[f32; CHUNK]; TAPS]) {
+        patch_chunk(rows, v)
+    }
+}
+
+impl super::sweeps::OutputChunk<2, WIDTH, TAPS> for F2 {
+    #[inline(always)]
+    fn output_chunk(m: [&[f32; CHUNK]; TAPS]) -> [[f32; WIDTH]; 2] {
+        output_chunk(m)
+    }
+}
+
+impl super::sweeps::OutputGradChunk<2, WIDTH, TAPS> for F2 {
+    #[inline(always)]
+    fn output_grad_chunk(dy: [&[f32; WIDTH]; 2], m: &mut [[f32; CHUNK]; TAPS]) {
+        output_grad_chunk(dy, m)
     }
 }

@@ -99,6 +99,27 @@ impl Algorithm for F4 {
     }
 }
 
+impl sweeps::PatchChunk<6, SPAN, TAPS> for F4 {
+    #[inline(always)]
+    fn patch_chunk(rows: [&[f32; SPAN]; 6], v: &mut [[f32; CHUNK]; TAPS]) {
+        patch_chunk(rows, v)
+    }
+}
+
+impl sweeps::OutputChunk<4, WIDTH, TAPS> for F4 {
+    #[inline(always)]
+    fn output_chunk(m: [&[f32; CHUNK]; TAPS]) -> [[f32; WIDTH]; 4] {
+        output_chunk(m)
+    }
+}
+
+impl sweeps::OutputGradChunk<4, WIDTH, TAPS> for F4 {
+    #[inline(always)]
+    fn output_grad_chunk(dy: [&[f32; WIDTH]; 4], m: &mut [[f32; CHUNK]; TAPS]) {
+        output_grad_chunk(dy, m)
+    }
+}
+
 /// `Bᵀ c` of six values of a patch's row or column.
 #[inline(always)]
 fn input_1d([c0, c1, c2, c3, c4, c5]: [f32; 6]) -> [f32; 6] {
@@ -125,16 +146,20 @@ fn output_1d([m0, m1, m2, m3, m4, m5]: [f32; 6]) -> [f32; 4] {
     ]
 }
 
-/// `G g` of a kernel's three values along one axis.
+/// `G g` of a kernel's three values along one axis. `G`'s sixths and twenty-fourths are
+/// multiplications by their rounded reciprocals, not divisions (the kernel transform's
+/// slowest instructions).
 #[inline(always)]
 fn kernel_1d([g0, g1, g2]: [f32; 3]) -> [f32; 6] {
+    const SIXTH: f32 = 1.0 / 6.0;
+    const TWENTY_FOURTH: f32 = 1.0 / 24.0;
     let (outer, middle) = (g0 + g2, g1);
     [
         0.25 * g0,
-        -(outer + middle) / 6.0,
-        -(outer - middle) / 6.0,
-        (g0 + 2.0 * g1 + 4.0 * g2) / 24.0,
-        (g0 - 2.0 * g1 + 4.0 * g2) / 24.0,
+        -(outer + middle) * SIXTH,
+        -(outer - middle) * SIXTH,
+        (g0 + 2.0 * g1 + 4.0 * g2) * TWENTY_FOURTH,
+        (g0 - 2.0 * g1 + 4.0 * g2) * TWENTY_FOURTH,
         g2,
     ]
 }
@@ -293,11 +318,18 @@ multiversioned! {
         co_len: usize,
         u: &DisjointOut,
     ) / kernel_rows_plain {
+        // The kernels' taps by lane (`k[tap][lane]`), so that the transform runs across lanes.
+        let mut k = [[0.0f32; CHUNK]; 9];
         let mut out = [[0.0f32; CHUNK]; TAPS];
         for ci in (0..ci_len).step_by(CHUNK) {
             let len = CHUNK.min(ci_len - ci);
             for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact(9).enumerate() {
-                let tile = kernel_tile(taps.try_into().expect("nine taps"));
+                for (t, value) in taps.iter().enumerate() {
+                    k[t][lane] = *value;
+                }
+            }
+            for lane in 0..CHUNK {
+                let tile = kernel_tile(std::array::from_fn(|t| k[t][lane]));
                 for (row, value) in out.iter_mut().zip(tile) {
                     row[lane] = value;
                 }
@@ -328,7 +360,7 @@ multiversioned! {
     ) / transform_patches_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::patches_by_chunk::<6, SPAN, TAPS>(g, tiling, x, block, range, patches, patch_chunk)
+            sweeps::patches_by_chunk::<6, SIDE, SPAN, TAPS, F4>(g, tiling, x, block, range, patches)
         }
     }
 }
@@ -350,7 +382,7 @@ multiversioned! {
     ) / outputs_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::outputs_by_chunk::<4, WIDTH, TAPS>(g, tiling, block, range, (products, out), output_chunk)
+            sweeps::outputs_by_chunk::<4, WIDTH, TAPS, F4>(g, tiling, block, range, (products, out))
         }
     }
 }
@@ -373,7 +405,7 @@ multiversioned! {
     ) / transform_grads_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::grads_by_chunk::<4, WIDTH, TAPS>(g, tiling, dy, block, range, grads, output_grad_chunk)
+            sweeps::grads_by_chunk::<4, WIDTH, TAPS, F4>(g, tiling, dy, block, range, grads)
         }
     }
 }

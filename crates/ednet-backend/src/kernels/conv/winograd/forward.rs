@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::algorithm::{Algorithm, F2, TileSize};
-use super::chunks::{WIDTH, multiversioned, output_chunk};
+use super::chunks::{WIDTH, multiversioned};
 use super::f4::F4;
 use super::{
     Block, DisjointOut, TAPS, Tiling, blocks, for_tile_ranges, grow, sweeps, tiles_per_block,
@@ -177,7 +177,7 @@ multiversioned! {
     ) / outputs_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::outputs_by_chunk::<2, WIDTH, TAPS>(g, tiling, block, range, (products, out), output_chunk)
+            sweeps::outputs_by_chunk::<2, WIDTH, TAPS, F2>(g, tiling, block, range, (products, out))
         }
     }
 }

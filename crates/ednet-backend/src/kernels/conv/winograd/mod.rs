@@ -39,7 +39,7 @@ use std::mem::MaybeUninit;
 
 use crate::kernels::buffers::DisjointOut;
 use crate::kernels::conv::geometry::ConvGeometry;
-use chunks::{CHUNK, SPAN, multiversioned, patch_chunk, store};
+use chunks::{CHUNK, SPAN, multiversioned, store};
 
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
@@ -430,7 +430,7 @@ multiversioned! {
     ) / transform_patches_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::patches_by_chunk::<4, SPAN, TAPS>(g, tiling, x, block, range, patches, patch_chunk)
+            sweeps::patches_by_chunk::<4, 2, SPAN, TAPS, algorithm::F2>(g, tiling, x, block, range, patches)
         }
     }
 }
@@ -617,7 +617,7 @@ mod tests {
 
     #[test]
     fn the_chunk_transforms_are_the_per_tile_ones() {
-        use super::chunks::{WIDTH, output_chunk, output_grad_chunk};
+        use super::chunks::{WIDTH, output_chunk, output_grad_chunk, patch_chunk};
         use crate::kernels::test_support::values;
         let seq = values(4 * SPAN + TAPS * CHUNK + 2 * WIDTH, 21);
         let rows: [[f32; SPAN]; 4] =

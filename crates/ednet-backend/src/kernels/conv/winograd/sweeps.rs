@@ -1,11 +1,37 @@
-//! The loops over a block's chunks that both tile sizes share: reading a chunk's input rows
-//! (zeros in the padding), its output-gradient rows, and writing its output rows, around a
-//! tile size's own chunk transform. Always inlined, so that each multiversioned caller
+//! The loops over a block's chunks that every algorithm shares: reading a chunk's input rows
+//! (zeros in the padding), its output-gradient rows, and writing its output rows, around an
+//! algorithm's own chunk transforms. Always inlined, so that each multiversioned caller
 //! compiles them with its transform and its instructions.
+//!
+//! The transforms are the associated functions of [`PatchChunk`], [`OutputChunk`] and
+//! [`OutputGradChunk`], called directly: a function passed as a value was called through a
+//! separately compiled shim, with the baseline instructions (SSE on x86-64) whatever its
+//! caller's.
 
 use super::chunks::{CHUNK, copy_short, store};
 use super::{Block, DisjointOut, Tiling, chunks};
 use crate::kernels::conv::geometry::ConvGeometry;
+
+/// An algorithm's input transform of a chunk: `ROWS` input rows of `SPAN` columns under the
+/// chunk, from its first tile's first column, into `TAPS` values per tile (`v[ξ][t]`).
+pub(super) trait PatchChunk<const ROWS: usize, const SPAN: usize, const TAPS: usize> {
+    /// Transforms the chunk's rows.
+    fn patch_chunk(rows: [&[f32; SPAN]; ROWS], v: &mut [[f32; CHUNK]; TAPS]);
+}
+
+/// An algorithm's output transform of a chunk: `TAPS` products per tile (`m[ξ][t]`) into the
+/// chunk's `ROWS` output rows of `WIDTH` columns.
+pub(super) trait OutputChunk<const ROWS: usize, const WIDTH: usize, const TAPS: usize> {
+    /// Transforms the chunk's products.
+    fn output_chunk(m: [&[f32; CHUNK]; TAPS]) -> [[f32; WIDTH]; ROWS];
+}
+
+/// The adjoint of an [`OutputChunk`]: the chunk's `ROWS` output-gradient rows of `WIDTH`
+/// columns into the gradients of its `TAPS` products per tile.
+pub(super) trait OutputGradChunk<const ROWS: usize, const WIDTH: usize, const TAPS: usize> {
+    /// Transforms the chunk's output gradients.
+    fn output_grad_chunk(dy: [&[f32; WIDTH]; ROWS], m: &mut [[f32; CHUNK]; TAPS]);
+}
 
 /// Copies `src` into `dst` (equal lengths): as [`copy_short`] when the arrays are short
 /// enough for it (`N < 64`, known when compiling), by `copy_from_slice` otherwise.
@@ -20,22 +46,28 @@ fn copy_run<const N: usize>(src: &[f32], dst: &mut [f32]) {
     }
 }
 
-/// Writes the transformed input patches of tiles `range` of `block` with tiles of
-/// `ROWS - 2` outputs, `ROWS` input rows of `SPAN` columns per chunk: `patch_chunk` turns
-/// them into `TAPS` values per tile, stored at `patches[(ξ * Ci + ci) * block.len + j]`.
+/// Writes the transformed input patches of tiles `range` of `block`, whose patches start
+/// `STEP` input rows and columns apart, with `ROWS` input rows of `SPAN` columns per chunk:
+/// `T`'s [`PatchChunk`] turns them into `TAPS` values per tile, stored at `patches[(ξ * Ci +
+/// ci) * block.len + j]`.
 ///
 /// # Safety
 /// `patches` must hold `TAPS * Ci * block.len` values, and no other thread may write the
 /// patches of these tiles meanwhile.
 #[inline(always)]
-pub(super) unsafe fn patches_by_chunk<const ROWS: usize, const SPAN: usize, const TAPS: usize>(
+pub(super) unsafe fn patches_by_chunk<
+    const ROWS: usize,
+    const STEP: usize,
+    const SPAN: usize,
+    const TAPS: usize,
+    T: PatchChunk<ROWS, SPAN, TAPS>,
+>(
     g: &ConvGeometry,
     tiling: Tiling,
     x: &[f32],
     block: Block,
     range: (usize, usize),
     patches: &DisjointOut,
-    patch_chunk: impl Fn([&[f32; SPAN]; ROWS], &mut [[f32; CHUNK]; TAPS]),
 ) {
     let ci_len = g.in_channels;
     let nb = block.len;
@@ -47,8 +79,8 @@ pub(super) unsafe fn patches_by_chunk<const ROWS: usize, const SPAN: usize, cons
     let mut edge = [[0.0f32; SPAN]; ROWS];
     let mut v = [[0.0f32; CHUNK]; TAPS];
     for chunk in chunks(tiling, block, range) {
-        let side = ROWS as isize - 2;
-        let (r0, c0) = (side * chunk.ty as isize - ph, side * chunk.tx as isize - pw);
+        let step = STEP as isize;
+        let (r0, c0) = (step * chunk.ty as isize - ph, step * chunk.tx as isize - pw);
         let inside = r0 >= 0 && c0 >= 0 && r0 + ROWS as isize <= ih && c0 + SPAN as isize <= iw;
         // The columns of the chunk's span inside the input (for chunks at an edge).
         let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
@@ -60,7 +92,7 @@ pub(super) unsafe fn patches_by_chunk<const ROWS: usize, const SPAN: usize, cons
                     let at = base + r * iw as usize;
                     <&[f32; SPAN]>::try_from(&channel[at..at + SPAN]).expect("a span")
                 });
-                patch_chunk(rows, &mut v);
+                T::patch_chunk(rows, &mut v);
             } else {
                 // Positions in the padding read zeros.
                 for (r, row) in edge.iter_mut().enumerate() {
@@ -72,7 +104,7 @@ pub(super) unsafe fn patches_by_chunk<const ROWS: usize, const SPAN: usize, cons
                         copy_run::<SPAN>(src, dst);
                     }
                 }
-                patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
+                T::patch_chunk(std::array::from_fn(|r| &edge[r]), &mut v);
             }
             for (xi, values) in v.iter().enumerate() {
                 // SAFETY: `(ξ * Ci + ci) * nb + j ..` + len is inside the patches, and these
@@ -90,20 +122,25 @@ pub(super) unsafe fn patches_by_chunk<const ROWS: usize, const SPAN: usize, cons
 }
 
 /// Transforms the products of the block's tiles `range` (tiles of `side = ROWS` outputs)
-/// into their output positions with `output_chunk`, which gives a chunk's `ROWS` output rows
-/// of `WIDTH` columns (an overhanging tile's positions past the output are dropped).
+/// into their output positions with `T`'s [`OutputChunk`], which gives a chunk's `ROWS`
+/// output rows of `WIDTH` columns (an overhanging tile's positions past the output are
+/// dropped).
 ///
 /// # Safety
 /// `products` must hold the block's products, `out` the whole output, and no other thread
 /// may write these tiles' positions meanwhile.
 #[inline(always)]
-pub(super) unsafe fn outputs_by_chunk<const ROWS: usize, const WIDTH: usize, const TAPS: usize>(
+pub(super) unsafe fn outputs_by_chunk<
+    const ROWS: usize,
+    const WIDTH: usize,
+    const TAPS: usize,
+    T: OutputChunk<ROWS, WIDTH, TAPS>,
+>(
     g: &ConvGeometry,
     tiling: Tiling,
     block: Block,
     range: (usize, usize),
     (products, out): (&DisjointOut, &DisjointOut),
-    output_chunk: impl Fn([&[f32; CHUNK]; TAPS]) -> [[f32; WIDTH]; ROWS],
 ) {
     let co_len = g.out_channels;
     let nb = block.len;
@@ -120,12 +157,12 @@ pub(super) unsafe fn outputs_by_chunk<const ROWS: usize, const WIDTH: usize, con
             let y = unsafe {
                 let at = |xi: usize| products.span((xi * co_len + co) * nb + chunk.j, chunk.len);
                 if chunk.len == CHUNK {
-                    output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
+                    T::output_chunk(std::array::from_fn(|xi| &*at(xi).cast::<[f32; CHUNK]>()))
                 } else {
                     for (xi, values) in short.iter_mut().enumerate() {
                         copy_short(at(xi), values.as_mut_ptr(), chunk.len);
                     }
-                    output_chunk(std::array::from_fn(|xi| &short[xi]))
+                    T::output_chunk(std::array::from_fn(|xi| &short[xi]))
                 }
             };
             let at = item + co * plane + y0 * ow + x0;
@@ -139,21 +176,26 @@ pub(super) unsafe fn outputs_by_chunk<const ROWS: usize, const WIDTH: usize, con
 }
 
 /// Writes `dM = A dY Aᵀ` of the block's tiles `range` (tiles of `side = ROWS` outputs) with
-/// `output_grad_chunk`, which takes a chunk's `ROWS` output-gradient rows of `WIDTH` columns:
+/// `T`'s [`OutputGradChunk`], which takes a chunk's `ROWS` output-gradient rows of `WIDTH`
+/// columns:
 /// `grads[(ξ * Co + co) * block.len + j]` (positions past the output have no gradient).
 ///
 /// # Safety
 /// `grads` must hold `TAPS * Co * block.len` values, and no other thread may write the
 /// gradients of these tiles meanwhile.
 #[inline(always)]
-pub(super) unsafe fn grads_by_chunk<const ROWS: usize, const WIDTH: usize, const TAPS: usize>(
+pub(super) unsafe fn grads_by_chunk<
+    const ROWS: usize,
+    const WIDTH: usize,
+    const TAPS: usize,
+    T: OutputGradChunk<ROWS, WIDTH, TAPS>,
+>(
     g: &ConvGeometry,
     tiling: Tiling,
     dy: &[f32],
     block: Block,
     range: (usize, usize),
     grads: &DisjointOut,
-    output_grad_chunk: impl Fn([&[f32; WIDTH]; ROWS], &mut [[f32; CHUNK]; TAPS]),
 ) {
     let co_len = g.out_channels;
     let nb = block.len;
@@ -173,7 +215,7 @@ pub(super) unsafe fn grads_by_chunk<const ROWS: usize, const WIDTH: usize, const
                     let start = at + r * ow;
                     <&[f32; WIDTH]>::try_from(&item[start..start + WIDTH]).expect("a chunk")
                 });
-                output_grad_chunk(rows, &mut m);
+                T::output_grad_chunk(rows, &mut m);
             } else {
                 for (r, row) in edge.iter_mut().enumerate() {
                     *row = [0.0; WIDTH];
@@ -181,7 +223,7 @@ pub(super) unsafe fn grads_by_chunk<const ROWS: usize, const WIDTH: usize, const
                         copy_run::<WIDTH>(&item[at + r * ow..][..cols], &mut row[..cols]);
                     }
                 }
-                output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
+                T::output_grad_chunk(std::array::from_fn(|r| &edge[r]), &mut m);
             }
             for (xi, values) in m.iter().enumerate() {
                 // SAFETY: `(ξ * Co + co) * nb + j ..` + len is inside the gradients, and these

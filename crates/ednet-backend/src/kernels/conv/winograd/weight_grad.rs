@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::algorithm::{Algorithm, F2, TileSize};
-use super::chunks::{WIDTH, multiversioned, output_grad_chunk};
+use super::chunks::{WIDTH, multiversioned};
 use super::f4::F4;
 use super::{
     Block, DisjointOut, PRODUCT_FLOATS, TAPS, Tiling, blocks, for_tile_ranges, sweeps,
@@ -146,7 +146,7 @@ multiversioned! {
     ) / transform_grads_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::grads_by_chunk::<2, WIDTH, TAPS>(g, tiling, dy, block, range, grads, output_grad_chunk)
+            sweeps::grads_by_chunk::<2, WIDTH, TAPS, F2>(g, tiling, dy, block, range, grads)
         }
     }
 }
