@@ -34,8 +34,9 @@ pub fn flush_denormals() {
 
 /// Makes glibc's allocator serve large blocks from its heaps and keep freed memory for reuse
 /// instead of returning it to the system after each use (a no-op elsewhere). Returns whether
-/// both settings were accepted. Peak memory is unchanged: the memory kept is what the process
-/// already needed at its peak.
+/// both settings were accepted. The memory kept is what the process needed at its peak, plus
+/// what the heap's fragmentation leaves unused between its blocks (measured in
+/// `docs/benchmarks/runs/`: repeated passes of a large input's inference).
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
