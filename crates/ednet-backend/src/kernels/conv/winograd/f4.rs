@@ -360,7 +360,7 @@ multiversioned! {
     ) / transform_patches_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::patches_by_chunk::<6, SIDE, SPAN, TAPS, F4>(g, tiling, x, block, range, patches)
+            sweeps::patches_by_chunk::<6, SPAN, TAPS, F4>(g, tiling, x, block, range, patches)
         }
     }
 }

@@ -430,7 +430,7 @@ multiversioned! {
     ) / transform_patches_plain {
         // SAFETY: the caller's contract, passed on.
         unsafe {
-            sweeps::patches_by_chunk::<4, 2, SPAN, TAPS, algorithm::F2>(g, tiling, x, block, range, patches)
+            sweeps::patches_by_chunk::<4, SPAN, TAPS, algorithm::F2>(g, tiling, x, block, range, patches)
         }
     }
 }

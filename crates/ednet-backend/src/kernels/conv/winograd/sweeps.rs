@@ -1,6 +1,6 @@
-//! The loops over a block's chunks that every algorithm shares: reading a chunk's input rows
-//! (zeros in the padding), its output-gradient rows, and writing its output rows, around an
-//! algorithm's own chunk transforms. Always inlined, so that each multiversioned caller
+//! The loops over a block's chunks that both tile sizes share: reading a chunk's input rows
+//! (zeros in the padding), its output-gradient rows, and writing its output rows, around a
+//! tile size's own chunk transforms. Always inlined, so that each multiversioned caller
 //! compiles them with its transform and its instructions.
 //!
 //! The transforms are the associated functions of [`PatchChunk`], [`OutputChunk`] and
@@ -12,14 +12,14 @@ use super::chunks::{CHUNK, copy_short, store};
 use super::{Block, DisjointOut, Tiling, chunks};
 use crate::kernels::conv::geometry::ConvGeometry;
 
-/// An algorithm's input transform of a chunk: `ROWS` input rows of `SPAN` columns under the
+/// A tile size's input transform of a chunk: `ROWS` input rows of `SPAN` columns under the
 /// chunk, from its first tile's first column, into `TAPS` values per tile (`v[ξ][t]`).
 pub(super) trait PatchChunk<const ROWS: usize, const SPAN: usize, const TAPS: usize> {
     /// Transforms the chunk's rows.
     fn patch_chunk(rows: [&[f32; SPAN]; ROWS], v: &mut [[f32; CHUNK]; TAPS]);
 }
 
-/// An algorithm's output transform of a chunk: `TAPS` products per tile (`m[ξ][t]`) into the
+/// A tile size's output transform of a chunk: `TAPS` products per tile (`m[ξ][t]`) into the
 /// chunk's `ROWS` output rows of `WIDTH` columns.
 pub(super) trait OutputChunk<const ROWS: usize, const WIDTH: usize, const TAPS: usize> {
     /// Transforms the chunk's products.
@@ -46,10 +46,9 @@ fn copy_run<const N: usize>(src: &[f32], dst: &mut [f32]) {
     }
 }
 
-/// Writes the transformed input patches of tiles `range` of `block`, whose patches start
-/// `STEP` input rows and columns apart, with `ROWS` input rows of `SPAN` columns per chunk:
-/// `T`'s [`PatchChunk`] turns them into `TAPS` values per tile, stored at `patches[(ξ * Ci +
-/// ci) * block.len + j]`.
+/// Writes the transformed input patches of tiles `range` of `block` with tiles of
+/// `ROWS - 2` outputs, `ROWS` input rows of `SPAN` columns per chunk: `T`'s [`PatchChunk`]
+/// turns them into `TAPS` values per tile, stored at `patches[(ξ * Ci + ci) * block.len + j]`.
 ///
 /// # Safety
 /// `patches` must hold `TAPS * Ci * block.len` values, and no other thread may write the
@@ -57,7 +56,6 @@ fn copy_run<const N: usize>(src: &[f32], dst: &mut [f32]) {
 #[inline(always)]
 pub(super) unsafe fn patches_by_chunk<
     const ROWS: usize,
-    const STEP: usize,
     const SPAN: usize,
     const TAPS: usize,
     T: PatchChunk<ROWS, SPAN, TAPS>,
@@ -79,8 +77,8 @@ pub(super) unsafe fn patches_by_chunk<
     let mut edge = [[0.0f32; SPAN]; ROWS];
     let mut v = [[0.0f32; CHUNK]; TAPS];
     for chunk in chunks(tiling, block, range) {
-        let step = STEP as isize;
-        let (r0, c0) = (step * chunk.ty as isize - ph, step * chunk.tx as isize - pw);
+        let side = ROWS as isize - 2;
+        let (r0, c0) = (side * chunk.ty as isize - ph, side * chunk.tx as isize - pw);
         let inside = r0 >= 0 && c0 >= 0 && r0 + ROWS as isize <= ih && c0 + SPAN as isize <= iw;
         // The columns of the chunk's span inside the input (for chunks at an edge).
         let (first, last) = (c0.max(0), (c0 + SPAN as isize).min(iw));
