@@ -2,8 +2,12 @@
 //! kernels (check out each commit, build this example, alternate the two binaries):
 //!
 //! ```sh
-//! cargo run --release -p ednet-backend --example kernel_time -- KERNEL CI CO H W CALLS
+//! cargo build --release --workspace --features wgpu-untuned --example kernel_time
+//! target/release/examples/kernel_time KERNEL CI CO H W CALLS
 //! ```
+//!
+//! (Built with `-p ednet-backend` instead, Burn's crates compile again in that package's
+//! feature set.)
 //!
 //! `KERNEL` is `winograd-forward` (the tiles the dispatch picks), `winograd4-forward`
 //! (F(4 x 4, 3 x 3)), `winograd2-forward` (F(2 x 2, 3 x 3)), the same three of the weight

@@ -34,8 +34,8 @@ pub fn flush_denormals() {
 
 /// Makes glibc's allocator serve large blocks from its heaps and keep freed memory for reuse
 /// instead of returning it to the system after each use (a no-op elsewhere). Returns whether
-/// both settings were accepted. The memory kept is what the process needed at its peak, plus
-/// what the heap's fragmentation leaves unused between its blocks (measured in
+/// all three settings were accepted. The memory kept is what the process needed at its peak,
+/// plus what the heap's fragmentation leaves unused between its blocks (measured in
 /// `docs/benchmarks/runs/`: repeated passes of a large input's inference).
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
