@@ -4,6 +4,7 @@
 
 use rayon::prelude::*;
 
+use super::chunks::{CHUNK, store};
 use super::{Block, DisjointOut, TAPS, Tiling, kernel_grad_rows, kernel_rows, transform_patches};
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::geometry::ConvGeometry;
@@ -78,6 +79,53 @@ pub(super) trait Algorithm {
     /// The kernels' gradient `[Co][Ci][3][3]` from the transformed kernels' gradients `dU[ξ]`
     /// (row-major `Co x Ci`, `du[(ξ * Co + co) * Ci + ci]`): `Gᵀ dU G` per kernel.
     fn kernel_grads(g: &ConvGeometry, du: &[f32]) -> Vec<f32>;
+}
+
+/// A tile size's kernel transform `G g Gᵀ` of one 3 x 3 kernel (row-major) into its `TAPS`
+/// values, called directly (and so inlined) by [`kernel_rows_by_lane`].
+pub(super) trait KernelTile<const TAPS: usize> {
+    /// Transforms one kernel.
+    fn kernel_tile(k: [f32; 9]) -> [f32; TAPS];
+}
+
+/// `T`'s [`KernelTile`] of the kernels `(co, ci)` of one output channel `co`, [`CHUNK`] input
+/// channels at a time (a vector lane per kernel): `kernels` holds their nine taps each
+/// (`[ci][3][3]`), and `U[ξ][co][ci]` is written at `u[(ξ * Co + co) * Ci + ci]`. Always
+/// inlined, so that each multiversioned caller compiles it with its instructions.
+///
+/// # Safety
+/// `u` must hold `TAPS * Co * Ci` values, and no other thread may write row `co` of any
+/// `U[ξ]` meanwhile.
+#[inline(always)]
+pub(super) unsafe fn kernel_rows_by_lane<const TAPS: usize, T: KernelTile<TAPS>>(
+    kernels: &[f32],
+    ci_len: usize,
+    co: usize,
+    co_len: usize,
+    u: &DisjointOut,
+) {
+    // The kernels' taps by lane (`k[tap][lane]`), so that the transform runs across lanes.
+    let mut k = [[0.0f32; CHUNK]; 9];
+    let mut out = [[0.0f32; CHUNK]; TAPS];
+    for ci in (0..ci_len).step_by(CHUNK) {
+        let len = CHUNK.min(ci_len - ci);
+        for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact(9).enumerate() {
+            for (t, value) in taps.iter().enumerate() {
+                k[t][lane] = *value;
+            }
+        }
+        for lane in 0..CHUNK {
+            let tile = T::kernel_tile(std::array::from_fn(|t| k[t][lane]));
+            for (row, value) in out.iter_mut().zip(tile) {
+                row[lane] = value;
+            }
+        }
+        for (xi, values) in out.iter().enumerate() {
+            // SAFETY: `len` values from `(ξ * Co + co) * Ci + ci` are inside row `co` of
+            // U[ξ], which the caller lets us write.
+            unsafe { store(values, u.span((xi * co_len + co) * ci_len + ci, len), len) };
+        }
+    }
 }
 
 /// A transform of one output channel's kernels: `(kernels, Ci, co, Co, u)` writes row `co`

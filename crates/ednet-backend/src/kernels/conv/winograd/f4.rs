@@ -19,8 +19,8 @@
 
 use rayon::prelude::*;
 
-use super::algorithm::{Algorithm, kernels_by_rows};
-use super::chunks::{CHUNK, multiversioned, store};
+use super::algorithm::{Algorithm, KernelTile, kernel_rows_by_lane, kernels_by_rows};
+use super::chunks::{CHUNK, multiversioned};
 use super::{Block, DisjointOut, Tiling, sweeps};
 use crate::kernels::conv::geometry::ConvGeometry;
 
@@ -318,28 +318,15 @@ multiversioned! {
         co_len: usize,
         u: &DisjointOut,
     ) / kernel_rows_plain {
-        // The kernels' taps by lane (`k[tap][lane]`), so that the transform runs across lanes.
-        let mut k = [[0.0f32; CHUNK]; 9];
-        let mut out = [[0.0f32; CHUNK]; TAPS];
-        for ci in (0..ci_len).step_by(CHUNK) {
-            let len = CHUNK.min(ci_len - ci);
-            for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact(9).enumerate() {
-                for (t, value) in taps.iter().enumerate() {
-                    k[t][lane] = *value;
-                }
-            }
-            for lane in 0..CHUNK {
-                let tile = kernel_tile(std::array::from_fn(|t| k[t][lane]));
-                for (row, value) in out.iter_mut().zip(tile) {
-                    row[lane] = value;
-                }
-            }
-            for (xi, values) in out.iter().enumerate() {
-                // SAFETY: `len` values from `(ξ * Co + co) * Ci + ci` are inside row `co` of
-                // U[ξ], which is ours.
-                unsafe { store(values, u.span((xi * co_len + co) * ci_len + ci, len), len) };
-            }
-        }
+        // SAFETY: the caller's contract, passed on.
+        unsafe { kernel_rows_by_lane::<TAPS, F4>(kernels, ci_len, co, co_len, u) }
+    }
+}
+
+impl KernelTile<TAPS> for F4 {
+    #[inline(always)]
+    fn kernel_tile(k: [f32; 9]) -> [f32; TAPS] {
+        kernel_tile(k)
     }
 }
 

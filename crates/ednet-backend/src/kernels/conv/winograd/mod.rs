@@ -39,7 +39,7 @@ use std::mem::MaybeUninit;
 
 use crate::kernels::buffers::DisjointOut;
 use crate::kernels::conv::geometry::ConvGeometry;
-use chunks::{CHUNK, SPAN, multiversioned, store};
+use chunks::{CHUNK, SPAN, multiversioned};
 
 /// Values of a transformed 4 x 4 tile.
 const TAPS: usize = 16;
@@ -321,27 +321,15 @@ multiversioned! {
         co_len: usize,
         u: &DisjointOut,
     ) / kernel_rows_plain {
-        let mut k = [[0.0f32; CHUNK]; 9];
-        let mut out = [[0.0f32; CHUNK]; TAPS];
-        for ci in (0..ci_len).step_by(CHUNK) {
-            let len = CHUNK.min(ci_len - ci);
-            for (lane, taps) in kernels[9 * ci..][..9 * len].chunks_exact(9).enumerate() {
-                for (t, value) in taps.iter().enumerate() {
-                    k[t][lane] = *value;
-                }
-            }
-            for lane in 0..CHUNK {
-                let tile = kernel_tile(std::array::from_fn(|t| k[t][lane]));
-                for (row, value) in out.iter_mut().zip(tile) {
-                    row[lane] = value;
-                }
-            }
-            for (xi, values) in out.iter().enumerate() {
-                // SAFETY: `len` values from `(ξ * Co + co) * Ci + ci` are inside row `co` of
-                // U[ξ], which is ours.
-                unsafe { store(values, u.span((xi * co_len + co) * ci_len + ci, len), len) };
-            }
-        }
+        // SAFETY: the caller's contract, passed on.
+        unsafe { algorithm::kernel_rows_by_lane::<TAPS, algorithm::F2>(kernels, ci_len, co, co_len, u) }
+    }
+}
+
+impl algorithm::KernelTile<TAPS> for algorithm::F2 {
+    #[inline(always)]
+    fn kernel_tile(k: [f32; 9]) -> [f32; TAPS] {
+        kernel_tile(k)
     }
 }
 
