@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The paper's Table I: trains each ablation variant (configs/ablation/<variant>.toml, 10 Scene
 # Flow epochs each), evaluates its last checkpoint on the validation split (FlyingThings3D
-# TEST) with ednet-eval, and writes EPE, >1px and >3px per variant as a Markdown table to
-# OUT/table1.md (and standard output). A variant whose run directory already exists is
-# resumed, so an interrupted ablation continues where it stopped.
+# TEST) with ednet-eval, and writes EPE, >1px and >3px as a Markdown table to OUT/table1.md
+# (and standard output): one row per variant evaluated under OUT, this call's or an earlier
+# one's, in the paper's order. A variant whose run directory already exists is resumed, so an
+# interrupted ablation continues where it stopped, and variants can be run one call each.
 #
 # Usage: scripts/ablation.sh [--out DIR] [--variants "nrs nrco nr na ns f"] [-- ARGS...]
 #   ARGS go to every ednet-train call, e.g. -- --set dataset.root=/data/sceneflow
@@ -48,15 +49,18 @@ for v in $variants; do
   fi
   "$bin/ednet-eval" --checkpoint "$run/checkpoints/latest" --json "$run/eval.json" > /dev/null
 done
-python3 - "$out" $variants > "$out/table1.md" <<'PY'
-import json, sys
-out, variants = sys.argv[1], sys.argv[2:]
+python3 - "$out" > "$out/table1.md" <<'PY'
+import json, os, sys
+out = sys.argv[1]
 names = {"nrs": "NRS", "nrco": "NRCo", "nr": "NR", "na": "NA", "ns": "NS", "f": "F"}
 cell = lambda v: "-" if v is None else f"{v:.3f}"
 print("| variant | EPE (px) | >1px (%) | >3px (%) | images |")
 print("| --- | --- | --- | --- | --- |")
-for v in variants:
-    m = json.load(open(f"{out}/{v}/eval.json"))
+for v in names:
+    path = f"{out}/{v}/eval.json"
+    if not os.path.isfile(path):
+        continue
+    m = json.load(open(path))
     print(f"| EDNet-{names[v]} | {cell(m['epe'])} | {cell(m['bad1'])} | {cell(m['bad3'])} | {m['images']} |")
 PY
 cat "$out/table1.md"

@@ -4,6 +4,8 @@ use burn::module::{Module, ModuleVisitor, Param};
 use burn::tensor::{Device, Tensor, TensorData};
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
+use crate::common;
+
 fn input(h: usize, w: usize, seed: usize, device: &Device) -> Tensor<4> {
     let n = 3 * h * w;
     let v: Vec<f32> = (0..n)
@@ -40,15 +42,13 @@ fn every_variant_has_the_right_output_shapes_at_64x128() {
 }
 
 #[test]
-#[ignore = "large inputs (about two minutes on 2 cores): cargo test -p ednet-model --test forward -- --ignored"]
+#[ignore = "large inputs (about two minutes on 2 cores): cargo test -p ednet-model --test integration forward:: -- --ignored"]
 fn every_variant_has_the_right_output_shapes_at_320x640_and_384x1280() {
     for variant in Variant::ALL {
         check_shapes(variant, 320, 640);
         check_shapes(variant, 384, 1280);
     }
 }
-
-mod common;
 
 /// Sorts float parameters by module path into those with a finite gradient, a non-finite
 /// one and none.

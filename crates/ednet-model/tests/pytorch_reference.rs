@@ -8,7 +8,7 @@
 //!
 //! ```sh
 //! python3 scripts/pytorch_reference.py --out target/pytorch-fixture
-//! cargo test -p ednet-model --test pytorch_reference -- --ignored
+//! cargo test -p ednet-model --test integration pytorch_reference:: -- --ignored
 //! python3 scripts/pytorch_reference.py --out target/pytorch-fixture --verify-export
 //! ```
 //!

@@ -10,9 +10,7 @@ use ednet_model::weights::{
 };
 use ednet_model::{EdNet, EdNetConfig, Variant};
 
-mod common;
-
-use common::reference_keys;
+use crate::common::reference_keys;
 
 #[test]
 fn every_variants_tensors_map_to_the_public_keys_with_their_shapes_and_back() {

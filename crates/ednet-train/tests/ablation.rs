@@ -1,6 +1,7 @@
 //! `scripts/ablation.sh` end to end on the shipped tiny dataset: every variant trains for
-//! one step, is evaluated, and gets its row in the Markdown Table I; a second call resumes
-//! an existing run instead of starting over.
+//! one step, is evaluated, and gets its row in the Markdown Table I, which gathers the
+//! variants of earlier calls too; a call on an existing run resumes it instead of starting
+//! over.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -48,9 +49,20 @@ fn the_ablation_script_trains_evaluates_and_tabulates_every_variant() {
             .output()
             .expect("bash runs")
     };
-    let o = run("nrs nrco nr na ns f", 1);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
+    // One call per variant, each run's checkpoints (~0.9 GB) removed once it is evaluated
+    // but the first one's, which the resumption below needs: six at once would hold 5 GB of
+    // a CI machine's disk.
+    let mut o = None;
+    for variant in ["nrs", "nrco", "nr", "na", "ns", "f"] {
+        let called = run(variant, 1);
+        let stderr = String::from_utf8_lossy(&called.stderr);
+        assert!(called.status.success(), "{variant}: {stderr}");
+        if variant != "nrs" {
+            std::fs::remove_dir_all(out.join(variant).join("checkpoints")).unwrap();
+        }
+        o = Some(called);
+    }
+    let o = o.unwrap();
     let table = std::fs::read_to_string(out.join("table1.md")).unwrap();
     assert_eq!(
         String::from_utf8_lossy(&o.stdout).lines().last(),

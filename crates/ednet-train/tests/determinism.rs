@@ -48,9 +48,12 @@ fn a_run_beside_a_busy_thread_writes_the_same_files() {
     let config = config();
     let idle = tempfile::tempdir().unwrap();
     train(&config, idle.path(), &RunOptions::default()).unwrap();
+    let expected = files_under(idle.path());
+    // The first run's checkpoints (~2 GB) leave the disk before the second writes its own.
+    drop(idle);
     let loaded = tempfile::tempdir().unwrap();
     beside_a_busy_thread(|| train(&config, loaded.path(), &RunOptions::default()).unwrap());
-    let (expected, got) = (files_under(idle.path()), files_under(loaded.path()));
+    let got = files_under(loaded.path());
     assert!(expected.contains_key("checkpoints/latest/model.safetensors"));
     assert!(expected.contains_key("metrics.jsonl"));
     assert_eq!(

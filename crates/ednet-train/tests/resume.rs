@@ -67,6 +67,8 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
     assert_eq!(expected.len(), 8);
     let expected_eval = eval_mode_state(reference.path());
     assert_eq!(expected_eval.0.len(), 2, "{:?}", expected_eval.0);
+    // Each run's checkpoints take ~1-2 GB: only one run at a time stays on the disk.
+    drop(reference);
 
     // Stopped mid-epoch 2 (after step 6, with a step checkpoint at step 3 before it).
     let mid = tempfile::tempdir().unwrap();
@@ -98,6 +100,7 @@ fn resumed_runs_reproduce_the_uninterrupted_losses() {
     assert_eq!((second.steps, second.ending), (8, Ending::Finished));
     assert_eq!(losses(mid.path()), expected);
     assert!(eval_mode_state(mid.path()) == expected_eval);
+    drop(mid);
 
     // Stopped at the end of epoch 1, resumed with more epochs.
     let boundary = tempfile::tempdir().unwrap();

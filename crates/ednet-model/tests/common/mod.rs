@@ -1,5 +1,3 @@
-// Each test binary uses its own subset of these helpers.
-#![allow(dead_code)]
 //! Helpers shared by the integration tests: the state-dict layouts written by the
 //! independent PyTorch implementation (`scripts/pytorch_reference.py --keys`).
 
