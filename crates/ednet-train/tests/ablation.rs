@@ -52,22 +52,18 @@ fn the_ablation_script_trains_evaluates_and_tabulates_every_variant() {
     // One call per variant, each run's checkpoints (~0.9 GB) removed once it is evaluated
     // but the first one's, which the resumption below needs: six at once would hold 5 GB of
     // a CI machine's disk.
-    let mut o = None;
+    let mut last_stdout = String::new();
     for variant in ["nrs", "nrco", "nr", "na", "ns", "f"] {
-        let called = run(variant, 1);
-        let stderr = String::from_utf8_lossy(&called.stderr);
-        assert!(called.status.success(), "{variant}: {stderr}");
+        let o = run(variant, 1);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{variant}: {stderr}");
         if variant != "nrs" {
             std::fs::remove_dir_all(out.join(variant).join("checkpoints")).unwrap();
         }
-        o = Some(called);
+        last_stdout = String::from_utf8_lossy(&o.stdout).into_owned();
     }
-    let o = o.unwrap();
     let table = std::fs::read_to_string(out.join("table1.md")).unwrap();
-    assert_eq!(
-        String::from_utf8_lossy(&o.stdout).lines().last(),
-        table.lines().last()
-    );
+    assert_eq!(last_stdout.lines().last(), table.lines().last());
     let lines: Vec<&str> = table.lines().collect();
     assert_eq!(
         lines[0],
