@@ -1,5 +1,8 @@
-//! The command-line arguments every binary that runs a network shares: the backend and the
-//! CPU worker threads.
+//! What every binary that runs a network shares: its `main` and its command-line arguments
+//! for the backend and the CPU worker threads.
+
+use std::fmt::Display;
+use std::process::ExitCode;
 
 use ednet_cli::ThreadArgs;
 
@@ -7,6 +10,16 @@ use crate::cpu::configure_cpu_threads;
 use crate::device::BackendKind;
 
 ednet_cli::value_enum!(BackendKind);
+
+/// The `main` of a binary that runs a network: first restarts it without glibc's per-thread
+/// cache of freed blocks ([`crate::cpu::restart_without_thread_cache`]; a note on standard
+/// error if that fails, and the run goes on), then [`ednet_cli::main_of`].
+pub fn main_of<E: Display>(name: &str, run: impl FnOnce() -> Result<ExitCode, E>) -> ExitCode {
+    if let Err(e) = crate::cpu::restart_without_thread_cache() {
+        eprintln!("{name}: note: could not restart without glibc's thread cache: {e}");
+    }
+    ednet_cli::main_of(name, run)
+}
 
 /// `--backend` and `--threads`: where a network runs.
 #[derive(clap::Args, Debug, Clone, Default, PartialEq, Eq)]

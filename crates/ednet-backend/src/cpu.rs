@@ -1,16 +1,15 @@
-//! CPU execution settings: the worker threads of the CPU backends, and subnormal floats.
+//! CPU execution settings: the worker threads of the CPU backends, subnormal floats, and the
+//! allocator ([`allocator`]).
 //!
 //! An untrained or partly trained network produces subnormal floats (|x| < 1.2e-38) in
 //! some layers; on x86-64 every arithmetic operation on one takes a slow microcode path, which
 //! made inference with some random initialisations several times slower. Like PyTorch's
 //! `torch.set_flush_denormal(True)`, [`flush_denormals`] turns them into zeros (FTZ and DAZ
 //! flags), which changes results by less than 1.2e-38 per value.
-//!
-//! The network's activations are tens to hundreds of megabytes each, allocated and freed many
-//! times per step. glibc's allocator serves such blocks with fresh `mmap`s and returns them to
-//! the system when freed, so every step pays for page faults, zeroing and TLB shootdowns (a large
-//! share of a training step's CPU time spent in the kernel). [`keep_freed_memory`] makes it keep
-//! freed memory for reuse instead.
+
+pub mod allocator;
+
+pub use allocator::{keep_freed_memory, restart_without_thread_cache};
 
 /// Makes the calling thread flush subnormal floats to zero (x86-64: the MXCSR FTZ and DAZ
 /// bits; a no-op on other architectures).
@@ -29,32 +28,6 @@ pub fn flush_denormals() {
             csr |= FLUSH_TO_ZERO | DENORMALS_ARE_ZERO;
             std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, preserves_flags));
         }
-    }
-}
-
-/// Makes glibc's allocator serve large blocks from its heaps and keep freed memory for reuse
-/// instead of returning it to the system after each use (a no-op elsewhere). Returns whether
-/// all three settings were accepted. The memory kept is what the process needed at its peak,
-/// plus what the heap's fragmentation leaves unused between its blocks (measured in
-/// `docs/benchmarks/runs/`: repeated passes of a large input's inference).
-pub fn keep_freed_memory() -> bool {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    {
-        // 1 GiB: above any single tensor.
-        const LARGE: libc::c_int = 1 << 30;
-        // SAFETY: mallopt only changes allocator parameters; called before the heavy work.
-        unsafe {
-            // Large blocks from the heap rather than fresh mappings; never give the heap's free
-            // top back (-1 disables trimming); one arena, because blocks above a thread arena's
-            // 64 MB are mapped and unmapped each time whatever the threshold.
-            libc::mallopt(libc::M_MMAP_THRESHOLD, LARGE) == 1
-                && libc::mallopt(libc::M_TRIM_THRESHOLD, -1) == 1
-                && libc::mallopt(libc::M_ARENA_MAX, 1) == 1
-        }
-    }
-    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-    {
-        false
     }
 }
 
@@ -110,15 +83,6 @@ pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    fn glibc_accepts_the_allocator_settings() {
-        assert!(keep_freed_memory());
-        // Memory still comes and goes as usual.
-        let block = vec![1u8; 200 << 20];
-        assert_eq!(block.iter().map(|&b| b as usize).sum::<usize>(), 200 << 20);
-    }
 
     #[test]
     #[cfg(target_arch = "x86_64")]

@@ -71,7 +71,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    ednet_cli::main_of("ednet-bench", || {
+    ednet_backend::cli::main_of("ednet-bench", || {
         run(Cli::parse()).map(|()| ExitCode::SUCCESS)
     })
 }

@@ -49,7 +49,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    ednet_cli::main_of("ednet-export", || run(Args::parse()))
+    ednet_backend::cli::main_of("ednet-export", || run(Args::parse()))
 }
 
 fn run(args: Args) -> Result<ExitCode> {

@@ -50,7 +50,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    ednet_cli::main_of("ednet-train", || run(Args::parse()))
+    ednet_backend::cli::main_of("ednet-train", || run(Args::parse()))
 }
 
 /// The first Ctrl-C (or SIGTERM) asks the loop to checkpoint and stop after the current

@@ -1,5 +1,6 @@
 //! The `ednet-train` binary under interruption: Ctrl-C (SIGINT) checkpoints and exits with
-//! 130; SIGKILL in the middle of writing a checkpoint loses nothing but the steps after the
+//! 130 (sent to the process the trainer became when it restarted without glibc's thread
+//! cache); SIGKILL in the middle of writing a checkpoint loses nothing but the steps after the
 //! last complete one; `--resume` finishes either run with every step logged exactly once and
 //! with the validation record and final weights (batch-norm running statistics included) of
 //! a run that was never interrupted.
@@ -18,9 +19,10 @@ fn smoke_config() -> PathBuf {
 }
 
 /// One epoch of 4 steps on 64 x 64 crops, a checkpoint after every step, one validation on
-/// one pair at the end.
+/// one pair at the end (glibc's allocator tunables left to the trainer).
 fn start(run_dir: &Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_ednet-train"))
+        .env_remove("GLIBC_TUNABLES")
         .arg("--config")
         .arg(smoke_config())
         .arg("--out")
@@ -96,6 +98,18 @@ fn ctrl_c_checkpoints_and_exits_130() {
     let mut child = start(dir.path());
     wait_for("the first step", || !step_numbers(dir.path()).is_empty());
     let pid = child.id().to_string();
+    // The trainer restarted itself, as the same process, without glibc's thread cache.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let environment = std::fs::read(format!("/proc/{pid}/environ")).unwrap();
+        assert!(
+            environment
+                .split(|&b| b == 0)
+                .any(|entry| entry == b"GLIBC_TUNABLES=glibc.malloc.tcache_count=0"),
+            "{}",
+            String::from_utf8_lossy(&environment)
+        );
+    }
     assert!(
         Command::new("kill")
             .args(["-INT", &pid])

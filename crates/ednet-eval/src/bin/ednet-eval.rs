@@ -100,7 +100,7 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    ednet_cli::main_of("ednet-eval", || {
+    ednet_backend::cli::main_of("ednet-eval", || {
         run(Args::parse()).map(|()| ExitCode::SUCCESS)
     })
 }

@@ -159,7 +159,7 @@ impl CameraArgs {
 }
 
 fn main() -> ExitCode {
-    ednet_cli::main_of("ednet-infer", || {
+    ednet_backend::cli::main_of("ednet-infer", || {
         run(Args::parse()).map(|()| ExitCode::SUCCESS)
     })
 }
