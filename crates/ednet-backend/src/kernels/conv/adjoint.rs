@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use crate::kernels::buffers::DisjointOut;
+use crate::kernels::buffers::{DisjointOut, Scratch};
 use crate::kernels::conv::columns::with_columns;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS};
 use crate::kernels::simd::multiversioned;
@@ -143,14 +143,14 @@ unsafe fn band_product(
     dy: &[f32],
     w: &[f32],
     band: Band,
-    cols: &mut Vec<f32>,
+    cols: &mut Scratch,
     out: &DisjointOut,
     by_channel: bool,
 ) {
     let positions = (band.rows.1 - band.rows.0) * g.output[2];
     let rows_per_channel = g.kernel_len() * positions;
     // Every value is written by the product (no read), so a reused buffer needs no clearing.
-    cols.resize(g.in_channels * rows_per_channel, 0.0);
+    cols.resize(g.in_channels * rows_per_channel);
     if !by_channel {
         let channels = 0..g.in_channels;
         channel_product(g, dy, w, band, channels.clone(), cols);

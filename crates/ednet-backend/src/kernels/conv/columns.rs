@@ -2,21 +2,44 @@
 //! the input values each kernel tap reads, zeros where the kernel falls into the padding.
 
 use super::geometry::{ConvGeometry, Tile};
+use crate::kernels::buffers::Scratch;
 use crate::kernels::simd::multiversioned;
 
 thread_local! {
-    /// Each thread's unfolding buffer, kept between calls so that it is neither reallocated
-    /// nor zero-filled again for every layer.
-    static COLUMNS: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    /// Each thread's unfolding buffer, kept between calls so that it is neither remapped nor
+    /// zero-filled again for every tile, and mapped outside the heap so that it splits no
+    /// freed tensors' space ([`Scratch`]).
+    static COLUMNS: std::cell::RefCell<Scratch> = const { std::cell::RefCell::new(Scratch::new()) };
 }
 
 /// Runs `f` with this thread's unfolding buffer (a fresh one if it is already in use, as when
 /// a thread waiting inside a parallel matrix product picks up another layer's work).
-pub(in crate::kernels) fn with_columns<R>(f: impl FnOnce(&mut Vec<f32>) -> R) -> R {
+pub(in crate::kernels) fn with_columns<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     COLUMNS.with(|cell| match cell.try_borrow_mut() {
         Ok(mut cols) => f(&mut cols),
-        Err(_) => f(&mut Vec::new()),
+        Err(_) => f(&mut Scratch::new()),
     })
+}
+
+/// Where unfolded columns are written: a thread's [`Scratch`] buffer, or a vector of a task's
+/// own.
+pub(in crate::kernels) trait ColumnStorage:
+    std::ops::DerefMut<Target = [f32]>
+{
+    /// Makes the storage hold `len` values, which need not be cleared: each is overwritten.
+    fn resize_for_overwrite(&mut self, len: usize);
+}
+
+impl ColumnStorage for Vec<f32> {
+    fn resize_for_overwrite(&mut self, len: usize) {
+        self.resize(len, 0.0);
+    }
+}
+
+impl ColumnStorage for Scratch {
+    fn resize_for_overwrite(&mut self, len: usize) {
+        self.resize(len);
+    }
 }
 
 /// The tile's unfolded columns as a matrix of `Ci*K` rows of the tile's positions: a pointer
@@ -27,7 +50,7 @@ pub(in crate::kernels) fn columns(
     g: &ConvGeometry,
     x: &[f32],
     tile: Tile,
-    cols: &mut Vec<f32>,
+    cols: &mut impl ColumnStorage,
 ) -> (*const f32, isize) {
     let pointwise = g.kernel == [1, 1, 1] && g.stride == [1, 1, 1] && g.padding == [0, 0, 0];
     if pointwise && g.input == g.output {
@@ -44,12 +67,12 @@ pub(in crate::kernels) fn unfold_tile(
     g: &ConvGeometry,
     x: &[f32],
     tile: Tile,
-    cols: &mut Vec<f32>,
+    cols: &mut impl ColumnStorage,
 ) {
     // Every element is written by `unfold_into`, so a reused buffer needs no clearing.
-    cols.resize(g.in_channels * g.kernel_len() * tile.positions(), 0.0);
+    cols.resize_for_overwrite(g.in_channels * g.kernel_len() * tile.positions());
     // SAFETY: no contract beyond the slices' bounds, which are checked.
-    unsafe { unfold_into(g, x, tile, cols) }
+    unsafe { unfold_into(g, x, tile, &mut cols[..]) }
 }
 
 multiversioned! {

@@ -6,8 +6,8 @@
 
 use rayon::prelude::*;
 
-use crate::kernels::buffers::DisjointOut;
 use crate::kernels::buffers::uninit::written_by;
+use crate::kernels::buffers::{DisjointOut, Scratch};
 
 use crate::kernels::conv::columns::with_columns;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
@@ -116,7 +116,7 @@ unsafe fn tile_product(
     x: &[f32],
     w: &[f32],
     tile: Tile,
-    cols: &mut Vec<f32>,
+    cols: &mut Scratch,
     out: &DisjointOut,
     parallelism: gemm::Parallelism,
 ) {

@@ -15,8 +15,8 @@ use rayon::prelude::*;
 
 use super::columns::{columns, with_columns};
 use super::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
-use crate::kernels::buffers::sum_in_order;
 use crate::kernels::buffers::uninit::written_by;
+use crate::kernels::buffers::{Scratch, sum_in_order};
 
 /// The weight gradient `dw` (layout `[out_channels, in_channels, kd, kh, kw]`) of a convolution
 /// whose input is `x` (`[batch, in_channels, input...]`) and whose output gradient is `dy`
@@ -115,7 +115,7 @@ unsafe fn accumulate_tile(
     x: &[f32],
     dy: &[f32],
     tile: Tile,
-    cols: &mut Vec<f32>,
+    cols: &mut Scratch,
     acc: *mut f32,
     add: bool,
     parallelism: gemm::Parallelism,
