@@ -48,13 +48,19 @@ pub fn keep_freed_memory() -> bool {
 /// `GLIBC_TUNABLES`), and so does not return, on Linux with glibc. Returns `Ok` without
 /// restarting when `GLIBC_TUNABLES` already sets the cache's size (as after the restart, or
 /// when a user chose a size: `GLIBC_TUNABLES=glibc.malloc.tcache_count=7` keeps glibc's
-/// default) and on other systems; an error when the restart failed, and the program can go
-/// on as it is. Call it first in `main`, before any thread starts.
+/// default), in a set-user-ID or otherwise secure-mode program (whose tunables glibc
+/// restricts) and on other systems; an error when the restart failed, and the program can
+/// go on as it is. Call it first in `main`, before any thread starts.
 pub fn restart_without_thread_cache() -> std::io::Result<()> {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         use std::os::unix::process::CommandExt;
 
+        // SAFETY: getauxval only reads the auxiliary vector the kernel gave this process.
+        if unsafe { libc::getauxval(libc::AT_SECURE) } != 0 {
+            // A set-user-ID program: glibc may drop the variable, and it would restart forever.
+            return Ok(());
+        }
         let current = std::env::var_os("GLIBC_TUNABLES");
         let Some(tunables) = tunables_without_thread_cache(current.as_deref()) else {
             return Ok(());
