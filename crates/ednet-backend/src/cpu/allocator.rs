@@ -3,14 +3,14 @@
 //!
 //! - [`keep_freed_memory`]: large blocks come from the heap and freed memory stays there for
 //!   reuse. Otherwise glibc serves each such block with a fresh `mmap` and returns it when
-//!   freed, so every layer pays for page faults, zeroing and TLB shootdowns (18 % of a
-//!   training step's CPU time was spent in the kernel).
+//!   freed, so every layer pays for page faults, zeroing and TLB shootdowns (a large share
+//!   of a training step's CPU time spent in the kernel).
 //! - [`restart_without_thread_cache`]: the heap's freed space then coalesces again. glibc's
 //!   per-thread cache keeps up to seven freed small blocks of each size class where they lie,
 //!   still in use as far as the heap is concerned; scattered between the freed tensors, they
 //!   keep those from merging, so a later pass fits its tensors into the gaps differently and
-//!   grows the heap (inference at 1088 x 1920: a peak of 2.12 GB from the second pass on,
-//!   1.84 GB with the cache off). The cache can only be turned off when a program starts,
+//!   grows the heap (measured in `docs/benchmarks/runs/`: repeated passes of a large input's
+//!   inference). The cache can only be turned off when a program starts,
 //!   through the `GLIBC_TUNABLES` environment variable, so the binaries restart themselves
 //!   once with it set.
 

@@ -3,9 +3,9 @@
 //!
 //! A buffer kept on the heap stays where it was allocated, which is wherever a layer of the
 //! first pass needed it: between the tensors, whose freed space it then splits for every
-//! later pass (inference at 1984 x 2880: 5.22 GB from the second pass on against 4.44 GB with
-//! the buffers mapped; `docs/benchmarks/runs/2026-12-24-epyc-avx2.md`). A mapping of its own
-//! splits nothing, and once its pages are touched it costs no more than the heap's memory.
+//! later pass (measured in `docs/benchmarks/runs/`: a large input's inference, pass after
+//! pass). A mapping of its own splits nothing, and once its pages are touched it costs no
+//! more than the heap's memory.
 
 use std::ops::{Deref, DerefMut};
 use std::ptr::NonNull;
