@@ -1,5 +1,7 @@
 //! The squeezed volume's 3-D convolutions, im2col against depth slices unfolded once
-//! (`kernels::conv::depth_slices`), alternating round by round.
+//! (`kernels::conv::depth_slices`), and for inference's forward the depth slices against
+//! F(4 x 4, 3 x 3) in each slice's plane (`kernels::conv::winograd::depth`), where it applies;
+//! alternating round by round.
 //!
 //! `cargo bench --workspace --bench volume -- [ROUNDS [HEIGHT WIDTH]] [NAME...]`: the layers
 //! at an image of HEIGHT x WIDTH (default 320 x 640, the training crop), batch 1.
@@ -7,7 +9,7 @@
 mod support;
 
 use ednet_backend::kernels::conv::ConvGeometry;
-use ednet_backend::kernels::conv::{depth_slices, forward as conv_forward, weight_grad};
+use ednet_backend::kernels::conv::{depth_slices, forward as conv_forward, weight_grad, winograd};
 use support::{Args, compare, values};
 
 /// Disparity levels of the squeezed volume (at 1/8 resolution).
@@ -38,17 +40,7 @@ fn main() {
         if !args.wants(name) {
             continue;
         }
-        let g = ConvGeometry {
-            batch: 1,
-            in_channels: ci,
-            out_channels: co,
-            input: [LEVELS, h, w],
-            output: [LEVELS, h, w],
-            kernel: [3; 3],
-            stride: [1; 3],
-            padding: [1; 3],
-            dilation: [1; 3],
-        };
+        let g = layer_geometry(ci, co, h, w);
         let x = values(ci * g.input.iter().product::<usize>(), 1);
         let wt = values(g.weight_len(), 2);
         let dy = values(co * g.output.iter().product::<usize>(), 3);
@@ -63,5 +55,37 @@ fn main() {
             || depth_slices::weight_grad(&g, &x, &dy),
         );
         println!("| {name} | {ci} -> {co} | {forward} | {backward} |");
+    }
+    println!("\nInference's forward, where F(4 x 4, 3 x 3) per depth slice applies:");
+    println!("| layer | Ci -> Co | depth slices ms | Winograd ms | ratio (range) |");
+    println!("| --- | --- | --- | --- | --- |");
+    for (name, ci, co) in LAYERS {
+        let g = layer_geometry(ci, co, h, w);
+        if !args.wants(name) || !winograd::depth::applies(&g) {
+            continue;
+        }
+        let x = values(ci * g.input.iter().product::<usize>(), 1);
+        let wt = values(g.weight_len(), 2);
+        let forward = compare(
+            rounds,
+            || depth_slices::forward(&g, &x, &wt),
+            || winograd::depth::conv3x3x3(&g, &x, &wt),
+        );
+        println!("| {name} | {ci} -> {co} | {forward} |");
+    }
+}
+
+/// A `3 x 3 x 3` layer of `ci -> co` channels on the volume at `h x w` ("same" padding).
+fn layer_geometry(ci: usize, co: usize, h: usize, w: usize) -> ConvGeometry {
+    ConvGeometry {
+        batch: 1,
+        in_channels: ci,
+        out_channels: co,
+        input: [LEVELS, h, w],
+        output: [LEVELS, h, w],
+        kernel: [3; 3],
+        stride: [1; 3],
+        padding: [1; 3],
+        dilation: [1; 3],
     }
 }

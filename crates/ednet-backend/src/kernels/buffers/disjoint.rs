@@ -182,6 +182,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(not(debug_assertions), ignore = "the checks run in debug builds only")]
     fn a_value_taken_by_two_threads_in_one_region_is_caught() {
         let mut values = vec![0.0f32; 16];
         let out = DisjointOut::new(&mut values);
@@ -207,6 +208,7 @@ mod tests {
     }
 
     #[test]
+    #[cfg_attr(not(debug_assertions), ignore = "the checks run in debug builds only")]
     fn a_part_past_the_end_is_refused() {
         let mut values = vec![0.0f32; 16];
         let out = DisjointOut::new(&mut values);

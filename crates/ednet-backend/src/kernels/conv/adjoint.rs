@@ -21,6 +21,7 @@ use rayon::prelude::*;
 use crate::kernels::buffers::{DisjointOut, Scratch};
 use crate::kernels::conv::columns::with_columns;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS};
+use crate::kernels::conv::product::{Strided, Update, multiply};
 use crate::kernels::simd::multiversioned;
 
 /// Whether [`conv_adjoint`] computes this geometry's adjoint: 2-D convolutions (lifted to 3-D
@@ -199,25 +200,12 @@ fn channel_product(
     // `first_row` is `row_count x Co` with column stride `columns`; `dy_band` holds Co rows of
     // `positions` values `out_len` apart.
     unsafe {
-        gemm::gemm(
-            row_count,
-            positions,
-            g.out_channels,
-            rows.as_mut_ptr(),
-            1,
-            positions as isize,
-            false,
-            w.as_ptr().add(first_row),
-            columns as isize,
-            1,
-            dy_band.as_ptr(),
-            1,
-            out_len as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
+        multiply(
+            (row_count, positions, g.out_channels),
+            Strided::rows(rows.as_mut_ptr(), positions),
+            Update::Overwrite,
+            Strided::transposed(w.as_ptr().add(first_row), columns),
+            Strided::rows(dy_band.as_ptr(), out_len),
             gemm::Parallelism::None,
         );
     }

@@ -51,14 +51,14 @@ pub(in crate::kernels) fn columns(
     x: &[f32],
     tile: Tile,
     cols: &mut impl ColumnStorage,
-) -> (*const f32, isize) {
+) -> (*const f32, usize) {
     let pointwise = g.kernel == [1, 1, 1] && g.stride == [1, 1, 1] && g.padding == [0, 0, 0];
     if pointwise && g.input == g.output {
         let start = tile.n * g.in_channels * g.input_len() + tile.first(g);
-        return (x[start..].as_ptr(), g.input_len() as isize);
+        return (x[start..].as_ptr(), g.input_len());
     }
     unfold_tile(g, x, tile, cols);
-    (cols.as_ptr(), tile.positions() as isize)
+    (cols.as_ptr(), tile.positions())
 }
 
 /// Fills `cols` (resized to `Ci*K` rows of the tile's positions) with the input values each

@@ -20,6 +20,7 @@ use crate::kernels::buffers::sum_in_order;
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::columns::unfold_tile;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
+use crate::kernels::conv::product::{Strided, Update, multiply};
 
 /// Fewest input channels for which unfolding once pays (`cargo bench --bench volume`; see
 /// docs/kernels.md): with one input channel the unfolding is small, and the products are
@@ -220,25 +221,15 @@ unsafe fn tile_forward(
             // SAFETY: `out + offset` starts Co rows of `positions` values `output_len` apart in
             // the output; `w` holds W_a (Co x rows, row-major); `s` is rows x positions.
             unsafe {
-                gemm::gemm(
-                    g.out_channels,
-                    positions,
-                    rows,
-                    out.rows(offset, g.out_channels, positions, g.output_len()),
-                    1,
-                    g.output_len() as isize,
-                    k > 0,
-                    w.as_ptr().add(a * tap_len),
-                    1,
-                    rows as isize,
-                    s,
-                    1,
-                    positions as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
+                multiply(
+                    (g.out_channels, positions, rows),
+                    Strided::rows(
+                        out.rows(offset, g.out_channels, positions, g.output_len()),
+                        g.output_len(),
+                    ),
+                    Update::for_term(k),
+                    Strided::rows(w.as_ptr().add(a * tap_len), rows),
+                    Strided::rows(s, positions),
                     parallelism,
                 );
             }
@@ -315,25 +306,12 @@ fn tile_weight_grad(
             // SAFETY: `dw` is Co x rows row-major; `dy_tile` holds Co rows of `positions`
             // values `output_len` apart; `s` is rows x positions, read transposed.
             unsafe {
-                gemm::gemm(
-                    g.out_channels,
-                    rows,
-                    positions,
-                    dw.as_mut_ptr(),
-                    1,
-                    rows as isize,
-                    true,
-                    dy_tile.as_ptr(),
-                    1,
-                    g.output_len() as isize,
-                    s,
-                    positions as isize,
-                    1,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
+                multiply(
+                    (g.out_channels, rows, positions),
+                    Strided::rows(dw.as_mut_ptr(), rows),
+                    Update::Add,
+                    Strided::rows(dy_tile.as_ptr(), g.output_len()),
+                    Strided::transposed(s, positions),
                     parallelism,
                 );
             }

@@ -12,6 +12,7 @@ use rayon::prelude::*;
 use crate::kernels::buffers::DisjointOut;
 use crate::kernels::conv::columns::columns;
 use crate::kernels::conv::geometry::{ConvGeometry, Tile};
+use crate::kernels::conv::product::{Strided, Update, multiply};
 
 /// Tasks per worker to aim for, so that unequal tiles still share out evenly.
 const TASKS_PER_WORKER: usize = 4;
@@ -43,7 +44,7 @@ struct Unfolded<'x> {
     tile: Tile,
     _buffer: Vec<f32>,
     at: *const f32,
-    stride: isize,
+    stride: usize,
     _input: PhantomData<&'x [f32]>,
 }
 
@@ -117,25 +118,15 @@ pub(in crate::kernels) unsafe fn forward(
         // apart), written by this task alone; `w + c0 * columns` starts those rows of `w`
         // (row-major); `u.at` holds `columns` rows of the tile's positions, `u.stride` apart.
         unsafe {
-            gemm::gemm(
-                c1 - c0,
-                u.tile.positions(),
-                columns,
-                out.rows(offset, c1 - c0, u.tile.positions(), out_len),
-                1,
-                out_len as isize,
-                false,
-                w.as_ptr().add(c0 * columns),
-                1,
-                columns as isize,
-                u.at,
-                1,
-                u.stride,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
+            multiply(
+                (c1 - c0, u.tile.positions(), columns),
+                Strided::rows(
+                    out.rows(offset, c1 - c0, u.tile.positions(), out_len),
+                    out_len,
+                ),
+                Update::Overwrite,
+                Strided::rows(w.as_ptr().add(c0 * columns), columns),
+                Strided::rows(u.at, u.stride),
                 gemm::Parallelism::None,
             );
         }
@@ -169,25 +160,12 @@ pub(in crate::kernels) fn weight_grad(
                     // positions `out_len` apart; `u.at` holds `columns` rows of the tile's positions,
                     // `u.stride` apart, these rows c0..c1 read transposed.
                     unsafe {
-                        gemm::gemm(
-                            g.out_channels,
-                            c1 - c0,
-                            u.tile.positions(),
-                            at.rows(c0, g.out_channels, c1 - c0, columns),
-                            1,
-                            columns as isize,
-                            i > 0,
-                            dy_tile.as_ptr(),
-                            1,
-                            out_len as isize,
-                            u.at.offset(c0 as isize * u.stride),
-                            u.stride,
-                            1,
-                            1.0,
-                            1.0,
-                            false,
-                            false,
-                            false,
+                        multiply(
+                            (g.out_channels, c1 - c0, u.tile.positions()),
+                            Strided::rows(at.rows(c0, g.out_channels, c1 - c0, columns), columns),
+                            Update::for_term(i),
+                            Strided::rows(dy_tile.as_ptr(), out_len),
+                            Strided::transposed(u.at.add(c0 * u.stride), u.stride),
                             gemm::Parallelism::None,
                         );
                     }

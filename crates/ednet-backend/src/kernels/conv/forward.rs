@@ -11,6 +11,7 @@ use crate::kernels::buffers::{DisjointOut, Scratch};
 
 use crate::kernels::conv::columns::with_columns;
 use crate::kernels::conv::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
+use crate::kernels::conv::product::{Strided, Update, multiply};
 
 /// The output `[batch, out_channels, output...]` of convolving `x` (`[batch, in_channels,
 /// input...]`) with `w` (`[out_channels, in_channels, kernel...]`), no bias; all contiguous.
@@ -22,9 +23,10 @@ pub fn conv_forward(geometry: &ConvGeometry, x: &[f32], w: &[f32]) -> Vec<f32> {
     conv_forward_with(geometry, x, w, true)
 }
 
-/// [`conv_forward`], with Winograd's F(4 x 4, 3 x 3) only where `large_tiles`: training
-/// steps run F(2 x 2, 3 x 3) alone (its rounding, not F(4 x 4)'s, is what the GPU step
-/// test's bound was measured with), inference the faster large tiles.
+/// [`conv_forward`], with Winograd's F(4 x 4, 3 x 3) (2-D, and per depth slice for 3-D
+/// kernels) only where `large_tiles`: training steps run F(2 x 2, 3 x 3) alone (its rounding,
+/// not F(4 x 4)'s, is what the GPU step test's bound was measured with), inference the
+/// faster large tiles.
 pub fn conv_forward_with(
     geometry: &ConvGeometry,
     x: &[f32],
@@ -35,6 +37,9 @@ pub fn conv_forward_with(
     match forward_kernel(geometry, large_tiles) {
         ForwardKernel::Winograd(tiles) => conv3x3_with(geometry, x, w, tiles),
         ForwardKernel::DepthSlices => crate::kernels::conv::depth_slices::forward(geometry, x, w),
+        ForwardKernel::DepthWinograd => {
+            crate::kernels::conv::winograd::depth::conv3x3x3(geometry, x, w)
+        }
         ForwardKernel::Im2col => im2col_forward(geometry, x, w),
     }
 }
@@ -46,6 +51,9 @@ pub enum ForwardKernel {
     Winograd(crate::kernels::conv::winograd::TileSize),
     /// 3-D kernels by depth slice ([`crate::kernels::conv::depth_slices`]).
     DepthSlices,
+    /// 3-D kernels as F(4 x 4, 3 x 3) per depth slice, inference only
+    /// ([`crate::kernels::conv::winograd::depth`]).
+    DepthWinograd,
     /// im2col + matrix products by tile ([`im2col_forward`]; small maps split by channel).
     Im2col,
 }
@@ -57,6 +65,9 @@ pub fn forward_kernel(geometry: &ConvGeometry, large_tiles: bool) -> ForwardKern
         Some(TileSize::Four) if large_tiles => ForwardKernel::Winograd(TileSize::Four),
         Some(TileSize::Four) if small_tiles_fit(geometry) => ForwardKernel::Winograd(TileSize::Two),
         Some(TileSize::Two) => ForwardKernel::Winograd(TileSize::Two),
+        _ if large_tiles && crate::kernels::conv::winograd::depth::applies(geometry) => {
+            ForwardKernel::DepthWinograd
+        }
         _ if crate::kernels::conv::depth_slices::applies(geometry) => ForwardKernel::DepthSlices,
         _ => ForwardKernel::Im2col,
     }
@@ -129,25 +140,15 @@ unsafe fn tile_product(
     // output; `w` is Co x columns row-major; `cols` holds columns rows of
     // `positions` values `cols_stride` apart.
     unsafe {
-        gemm::gemm(
-            g.out_channels,
-            positions,
-            columns,
-            out.rows(offset, g.out_channels, positions, out_len),
-            1,
-            out_len as isize,
-            false,
-            w.as_ptr(),
-            1,
-            columns as isize,
-            cols,
-            1,
-            cols_stride,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
+        multiply(
+            (g.out_channels, positions, columns),
+            Strided::rows(
+                out.rows(offset, g.out_channels, positions, out_len),
+                out_len,
+            ),
+            Update::Overwrite,
+            Strided::rows(w.as_ptr(), columns),
+            Strided::rows(cols, cols_stride),
             parallelism,
         );
     }

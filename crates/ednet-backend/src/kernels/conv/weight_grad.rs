@@ -15,6 +15,7 @@ use rayon::prelude::*;
 
 use super::columns::{columns, with_columns};
 use super::geometry::{ConvGeometry, TILE_FLOATS, Tile, tiles};
+use super::product::{Strided, Update, multiply};
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::buffers::{Scratch, sum_in_order};
 
@@ -92,9 +93,9 @@ fn sum_of_tiles(
             // SAFETY: `out` holds `len` values; the first product writes every one of them
             // without reading any, the later ones read what the first wrote.
             unsafe {
-                accumulate_tile(g, x, dy, *first, cols, out, false, parallelism);
+                accumulate_tile(g, x, dy, *first, cols, out, Update::Overwrite, parallelism);
                 for tile in rest {
-                    accumulate_tile(g, x, dy, *tile, cols, out, true, parallelism);
+                    accumulate_tile(g, x, dy, *tile, cols, out, Update::Add, parallelism);
                 }
             }
         });
@@ -104,10 +105,10 @@ fn sum_of_tiles(
 }
 
 /// Adds one tile's contribution `dy[:, tile] * cols(tile)` to `acc` (`Co x Ci*K`, row-major),
-/// or writes it there when `add` is false.
+/// or writes it there ([`Update::Overwrite`]).
 ///
 /// # Safety
-/// `acc` must point to `g.weight_len()` writable values, initialised when `add` is true, that
+/// `acc` must point to `g.weight_len()` writable values, initialised for [`Update::Add`], that
 /// no other thread uses meanwhile.
 #[allow(clippy::too_many_arguments)]
 unsafe fn accumulate_tile(
@@ -117,7 +118,7 @@ unsafe fn accumulate_tile(
     tile: Tile,
     cols: &mut Scratch,
     acc: *mut f32,
-    add: bool,
+    update: Update,
     parallelism: gemm::Parallelism,
 ) {
     let positions = tile.positions();
@@ -130,25 +131,12 @@ unsafe fn accumulate_tile(
     // `dy_tile` holds Co rows of `positions` values `out_len` apart, `cols` holds columns rows
     // of `positions` values `cols_stride` apart (read transposed).
     unsafe {
-        gemm::gemm(
-            g.out_channels,
-            columns,
-            positions,
-            acc,
-            1,
-            columns as isize,
-            add,
-            dy_tile.as_ptr(),
-            1,
-            out_len as isize,
-            cols,
-            cols_stride,
-            1,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
+        multiply(
+            (g.out_channels, columns, positions),
+            Strided::rows(acc, columns),
+            update,
+            Strided::rows(dy_tile.as_ptr(), out_len),
+            Strided::transposed(cols, cols_stride),
             parallelism,
         );
     }

@@ -133,6 +133,7 @@ fn convolve(x: &FlexTensor, w: &FlexTensor, h: &Hyper, large_tiles: bool) -> Fle
             ForwardKernel::Winograd(TileSize::Four) => "Winograd F(4x4, 3x3)",
             ForwardKernel::Winograd(TileSize::Two) => "Winograd F(2x2, 3x3)",
             ForwardKernel::DepthSlices => "by depth slice",
+            ForwardKernel::DepthWinograd => "Winograd F(4x4, 3x3) by depth slice",
             ForwardKernel::Im2col => "im2col",
         };
         format!("conv {}: {kernel}", describe(&g, g.output))

@@ -11,6 +11,7 @@ use super::{
 };
 use crate::kernels::buffers::uninit::written_by;
 use crate::kernels::conv::geometry::ConvGeometry;
+use crate::kernels::conv::product::{Strided, Update, multiply};
 
 /// The output `[batch, out_channels, oh, ow]` of convolving `x` (`[batch, in_channels, ih,
 /// iw]`) with the 3 x 3 kernels `w` (`[out_channels, in_channels, 3, 3]`) at stride 1 and the
@@ -116,28 +117,15 @@ impl<A: Algorithm> Forward<'_, A> {
         let transform_out =
             |j0, j1| unsafe { A::outputs(g, self.tiling, block, (j0, j1), &products, &self.out) };
         // `M[ξ] (Co x nb) = U[ξ] (Co x Ci) · V[ξ] (Ci x nb)`, all row-major.
-        let multiply = |xi: usize, parallelism: gemm::Parallelism| {
+        let multiply_at = |xi: usize, parallelism: gemm::Parallelism| {
             // SAFETY: ξ's product reads U[ξ] and V[ξ] and writes only M[ξ], all in bounds.
             unsafe {
-                gemm::gemm(
-                    co_len,
-                    nb,
-                    ci_len,
-                    products.span(xi * co_len * nb, co_len * nb),
-                    1,
-                    nb as isize,
-                    false,
-                    self.u.as_ptr().add(xi * co_len * ci_len),
-                    1,
-                    ci_len as isize,
-                    patches.span(xi * ci_len * nb, ci_len * nb),
-                    1,
-                    nb as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
+                multiply(
+                    (co_len, nb, ci_len),
+                    Strided::rows(products.span(xi * co_len * nb, co_len * nb), nb),
+                    Update::Overwrite,
+                    Strided::rows(self.u.as_ptr().add(xi * co_len * ci_len), ci_len),
+                    Strided::rows(patches.span(xi * ci_len * nb, ci_len * nb).cast_const(), nb),
                     parallelism,
                 )
             }
@@ -147,13 +135,13 @@ impl<A: Algorithm> Forward<'_, A> {
             patches.next_region();
             (0..taps)
                 .into_par_iter()
-                .for_each(|xi| multiply(xi, gemm::Parallelism::None));
+                .for_each(|xi| multiply_at(xi, gemm::Parallelism::None));
             products.next_region();
             for_tile_ranges(nb, transform_out);
         } else {
             transform_in(0, nb);
             for xi in 0..taps {
-                multiply(xi, gemm::Parallelism::None);
+                multiply_at(xi, gemm::Parallelism::None);
             }
             transform_out(0, nb);
         }
@@ -185,7 +173,7 @@ multiversioned! {
 #[cfg(test)]
 mod tests {
     use super::super::test_support::{
-        assert_as_accurate, assert_close, assert_error_within, cases,
+        LARGE_TILE_ERROR_FACTOR, assert_as_accurate, assert_close, assert_error_within, cases,
     };
     use super::*;
     use crate::kernels::test_support::{geometry_2d, values};
@@ -221,10 +209,6 @@ mod tests {
         y
     }
 
-    /// Most relative L2 error of F(4 x 4, 3 x 3) against the definition, as a multiple of
-    /// im2col's.
-    const LARGE_TILE_ERROR_FACTOR: f64 = 12.0;
-
     fn check(g: ConvGeometry, per_block: usize) {
         let x = values(g.batch * g.in_channels * g.input_len(), 5);
         let w = values(g.weight_len(), 6);
@@ -236,7 +220,6 @@ mod tests {
             assert_as_accurate(&g, &two, &im2col, &slow);
             let four = conv3x3_blocked::<F4>(&g, &x, &w, per_block);
             assert_close("F(4 x 4) forward", &g, &four, &slow);
-            // F(4 x 4, 3 x 3)'s larger transform entries: 2-8x im2col's error measured.
             assert_error_within(&g, LARGE_TILE_ERROR_FACTOR, &four, &im2col, &slow);
         });
     }

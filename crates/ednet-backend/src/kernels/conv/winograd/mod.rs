@@ -26,6 +26,7 @@
 
 mod algorithm;
 mod chunks;
+pub mod depth;
 mod f4;
 mod forward;
 mod sweeps;
@@ -453,6 +454,10 @@ mod test_support {
             (1024, geometry_2d(1, 20, 33, (24, 40), 3, 1, 1, 1)),
         ]
     }
+
+    /// Most relative L2 error of F(4 x 4, 3 x 3) against the definition, as a multiple of
+    /// im2col's (its larger transform entries: 2-8x im2col's error measured).
+    pub(in crate::kernels) const LARGE_TILE_ERROR_FACTOR: f64 = 12.0;
 
     /// Relative L2 distance of `a` from the reference `b`.
     pub(in crate::kernels) fn relative_l2(a: &[f32], b: &[f64]) -> f64 {

@@ -11,6 +11,7 @@ use super::{
     whole_item_block,
 };
 use crate::kernels::conv::geometry::ConvGeometry;
+use crate::kernels::conv::product::{Strided, Update, multiply};
 
 /// The weight gradient (`[out_channels, in_channels, 3, 3]`) of the 3 x 3, stride-1
 /// convolution of `x` (`[batch, in_channels, ih, iw]`) whose output gradient is `dy`
@@ -94,25 +95,18 @@ fn weight_grad_blocked<A: Algorithm>(
                 // read as its transpose) and writes only dU[ξ], in bounds; the first block
                 // overwrites dU, later ones add to it.
                 unsafe {
-                    gemm::gemm(
-                        co_len,
-                        ci_len,
-                        nb,
-                        du_at.span(xi * co_len * ci_len, co_len * ci_len),
-                        1,
-                        ci_len as isize,
-                        b > 0,
-                        grads_at.span(xi * co_len * nb, co_len * nb),
-                        1,
-                        nb as isize,
-                        patches_at.span(xi * ci_len * nb, ci_len * nb),
-                        nb as isize,
-                        1,
-                        1.0,
-                        1.0,
-                        false,
-                        false,
-                        false,
+                    multiply(
+                        (co_len, ci_len, nb),
+                        Strided::rows(du_at.span(xi * co_len * ci_len, co_len * ci_len), ci_len),
+                        Update::for_term(b),
+                        Strided::rows(
+                            grads_at.span(xi * co_len * nb, co_len * nb).cast_const(),
+                            nb,
+                        ),
+                        Strided::transposed(
+                            patches_at.span(xi * ci_len * nb, ci_len * nb).cast_const(),
+                            nb,
+                        ),
                         gemm::Parallelism::None,
                     )
                 }
