@@ -8,9 +8,9 @@
 # runs), the median over rounds of the per-round ratio with its range, and peak RSS.
 #
 # Usage: scripts/bench_vs_pytorch.sh [ROUNDS]   (default 5; needs `cargo build --release`
-#        and python3 with torch, onnx, onnxscript, onnxruntime and openvino; EDNET_BENCH=PATH
-#        times another ednet-bench binary; NO_ONNX=1 skips ONNX Runtime and OpenVINO,
-#        NO_OPENVINO=1 OpenVINO alone)
+#        and python3 with torch, safetensors, onnx, onnxscript, onnxruntime and openvino;
+#        EDNET_BENCH=PATH times another ednet-bench binary; NO_ONNX=1 skips ONNX Runtime and
+#        OpenVINO, NO_OPENVINO=1 OpenVINO alone)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-5}

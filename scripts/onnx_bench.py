@@ -10,7 +10,7 @@ disparity as the one output) and run by ONNX Runtime's CPU provider.
 Usage: python3 scripts/onnx_bench.py export --height H --width W --out FILE.onnx
        python3 scripts/onnx_bench.py infer --model FILE.onnx [--threads 2] [--runs 5]
        [--warmup 1] [--json OUT]
-(pip install torch onnx onnxscript onnxruntime)
+(pip install torch safetensors onnx onnxscript onnxruntime; openvino for --runtime openvino)
 """
 
 import argparse

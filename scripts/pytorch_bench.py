@@ -8,7 +8,8 @@
   infer: an eval-mode forward under torch.no_grad().
 
 Prints one table row and, with --json, writes {"median_ms", "times_ms", "peak_rss_mb", ...}
-(peak RSS of this process). One measurement per process, like ednet-bench.
+(peak RSS of this process). One measurement per process, like ednet-bench. Needs torch and
+safetensors (pip install torch safetensors: scripts/pytorch_reference.py imports both).
 
 Usage: python3 scripts/pytorch_bench.py train|infer --height H --width W [--batch N]
        [--threads 2] [--runs 5] [--warmup 1] [--json OUT]
